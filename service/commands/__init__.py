@@ -1,0 +1,1 @@
+"""Subcommands of the `demeanor` command line, one module each."""

@@ -1,0 +1,1 @@
+"""Perception analysis (METHOD.md section 2): reliability, correlations, PCA, scores, levels."""

@@ -1,0 +1,1 @@
+"""The paper's Algorithm 1: choosing labelled gaits of a level and animating characters."""

@@ -1,0 +1,1 @@
+"""The dominance classifier (METHOD.md section 4) and its evaluation protocol."""

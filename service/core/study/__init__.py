@@ -1,0 +1,1 @@
+"""Study design and the balanced assignment policy: frozen dataclasses, seeded, pure."""

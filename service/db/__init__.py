@@ -1,0 +1,1 @@
+"""Database layer: ORM models, engine and session factory, repositories."""

@@ -1,0 +1,1 @@
+"""The web shell: create_app(), routes, schemas, templating."""
