@@ -1,0 +1,163 @@
+"""The /classify body parser: orjson straight into numpy, with a message for each malformed gait."""
+
+from __future__ import annotations
+
+import numpy as np
+import orjson
+import pytest
+
+from service.core.gait import JOINT_NAMES
+from service.modeling.gait_payload import GaitPayloadError, parse_classify_body
+
+
+def _frames(n: int = 10, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).normal(size=(n, 16, 3))
+
+
+def _body(**fields: object) -> bytes:
+    obj: dict[str, object] = {"fps": 30.0, "joints": _frames().tolist()}
+    obj.update(fields)
+    return orjson.dumps({k: v for k, v in obj.items() if v is not ...})
+
+
+def test_well_formed_gait_round_trips_exactly() -> None:
+    frames = _frames()
+    parsed = parse_classify_body(orjson.dumps({"fps": 120, "joints": frames.tolist()}))
+    assert not parsed.batch
+    (gait,) = parsed.gaits
+    assert gait.fps == 120.0
+    np.testing.assert_array_equal(gait.frames, frames)
+
+
+def test_integer_coordinates_are_numbers() -> None:
+    joints = np.arange(2 * 16 * 3).reshape(2, 16, 3)
+    (gait,) = parse_classify_body(orjson.dumps({"fps": 30, "joints": joints.tolist()})).gaits
+    assert gait.frames.dtype == np.float64
+    np.testing.assert_array_equal(gait.frames, joints.astype(float))
+
+
+def test_joint_names_reorder_into_canonical_order() -> None:
+    frames = _frames()
+    permutation = np.random.default_rng(1).permutation(16)
+    names = [JOINT_NAMES[k] for k in permutation]
+    body = orjson.dumps(
+        {"fps": 30, "joints": frames[:, permutation].tolist(), "joint_names": names}
+    )
+    (gait,) = parse_classify_body(body).gaits
+    np.testing.assert_array_equal(gait.frames, frames)
+
+
+@pytest.mark.parametrize(
+    ("units", "factor"), [("cm", 0.01), ("mm", 0.001), ("in", 0.0254), (2.5, 2.5)]
+)
+def test_units_scale_to_metres(units: object, factor: float) -> None:
+    frames = _frames()
+    (gait,) = parse_classify_body(_body(joints=frames.tolist(), units=units)).gaits
+    np.testing.assert_allclose(gait.frames, frames * factor, rtol=0, atol=1e-15)
+
+
+def test_batch_keeps_order_and_ids() -> None:
+    a, b = _frames(seed=1), _frames(n=5, seed=2)
+    body = orjson.dumps(
+        {"gaits": [{"fps": 30, "joints": a.tolist(), "id": "a"}, {"fps": 60, "joints": b.tolist()}]}
+    )
+    parsed = parse_classify_body(body)
+    assert parsed.batch
+    assert parsed.ids == ["a", None]
+    np.testing.assert_array_equal(parsed.gaits[1].frames, b)
+    assert parsed.gaits[1].fps == 60.0
+
+
+def _with(path: tuple[int, int, int], value: object) -> list:
+    joints = _frames().tolist()
+    t, j, c = path
+    joints[t][j][c] = value
+    return joints
+
+
+MALFORMED = {
+    "not json": (b"{fps: 30", "not valid JSON"),
+    "empty": (b"", "empty"),
+    "array body": (b"[1, 2]", "JSON array; expected an object"),
+    "missing fps": (_body(fps=...), "fps is missing"),
+    "missing joints": (_body(joints=...), "joints is missing"),
+    "unknown field": (_body(colour="red"), "unexpected field(s) ['colour']"),
+    "fps string": (_body(fps="30"), "fps is '30' (a JSON string)"),
+    "fps bool": (_body(fps=True), "fps is true (a JSON boolean)"),
+    "fps zero": (_body(fps=0), "fps is 0.0; expected a finite number between"),
+    "fps huge": (_body(fps=1e9), "fps is 1000000000.0"),
+    "joints object": (_body(joints={"a": 1}), "joints is a JSON object"),
+    "too few frames": (_body(joints=_frames(1).tolist()), "1 frame(s); expected at least 2"),
+    "no frames": (_body(joints=[]), "joints has shape (0,)"),
+    "15 joints": (_body(joints=_frames()[:, :15].tolist()), "shape (10, 15, 3)"),
+    "ragged frame": (
+        _body(joints=[*_frames().tolist()[:3], _frames().tolist()[0][:15]]),
+        "joints[3] has 15 joints; expected 16",
+    ),
+    "2 coordinates": (
+        _body(joints=[[[0.0, 1.0]] * 16] * 3),
+        "shape (3, 16, 2)",
+    ),
+    "ragged coordinates": (
+        _body(joints=_with((2, 4, 0), [1.0, 2.0])),
+        "joints[2][4][0] (left_shoulder x) is [1.0, 2.0] (a JSON array); expected a number",
+    ),
+    "joint with 2 coordinates": (
+        _body(
+            joints=[
+                *_frames().tolist()[:2],
+                [*_frames().tolist()[0][:5], [1.0, 2.0], *_frames().tolist()[0][6:]],
+            ]
+        ),
+        "joints[2][5] (left_elbow) has 2 coordinates; expected 3",
+    ),
+    "bool among numbers": (
+        _body(joints=_with((4, 3, 1), True)),
+        "joints[4][3][1] (head y) is true (a JSON boolean); expected a number",
+    ),
+    "string among numbers": (
+        _body(joints=_with((0, 15, 2), "1.5")),
+        "joints[0][15][2] (right_foot z) is '1.5' (a JSON string); expected a number",
+    ),
+    "null among numbers": (
+        _body(joints=_with((9, 0, 0), None)),
+        "joints[9][0][0] (root x) is null (a JSON null); expected a number",
+    ),
+    "overflowing number": (
+        b'{"fps": 30, "joints": [[[1e999, 0, 0]]]}',
+        "not valid JSON",
+    ),
+    "unknown joint name": (
+        _body(joint_names=[*JOINT_NAMES[:15], "tail"]),
+        "unknown name(s) ['tail']",
+    ),
+    "repeated joint name": (
+        _body(joint_names=[*JOINT_NAMES[:15], "root"]),
+        "repeats ['root'] and lacks ['right_foot']",
+    ),
+    "15 joint names": (_body(joint_names=list(JOINT_NAMES[:15])), "joint_names has 15 names"),
+    "joint names not strings": (_body(joint_names=list(range(16))), "joint_names is [0, 1,"),
+    "unknown units": (_body(units="furlong"), "units is 'furlong'"),
+    "negative units": (_body(units=-1), "units is -1"),
+    "empty batch": (orjson.dumps({"gaits": []}), "gaits is a JSON array with no elements"),
+    "batch item bad": (
+        orjson.dumps({"gaits": [{"fps": 30, "joints": _frames().tolist()}, {"fps": 30}]}),
+        "gaits[1].joints is missing",
+    ),
+    "batch with extra": (orjson.dumps({"gaits": [], "fps": 3}), "unexpected field(s) ['fps']"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MALFORMED))
+def test_each_malformed_gait_is_named(case: str) -> None:
+    body, expected = MALFORMED[case]
+    with pytest.raises(GaitPayloadError) as info:
+        parse_classify_body(body)
+    assert expected in str(info.value)
+
+
+def test_bool_check_is_not_fooled_by_a_string_containing_true() -> None:
+    # "true" in the raw bytes (inside a string) triggers the slow check, which then passes.
+    frames = _frames()
+    (gait,) = parse_classify_body(_body(joints=frames.tolist(), source="true story")).gaits
+    np.testing.assert_array_equal(gait.frames, frames)
