@@ -1,0 +1,115 @@
+"""Engine and session factories, and the one-commit unit of work.
+
+SQLite (the embedded default) gets WAL journaling, a busy timeout and foreign keys on every new
+connection. Its transactions are begun explicitly (pysqlite's own implicit BEGIN is switched off,
+the SQLAlchemy-documented recipe) so that a writing unit of work can start with
+``BEGIN IMMEDIATE``: it then takes SQLite's single write lock up front and waits for it (busy
+timeout) instead of failing with "database is locked" when its read snapshot goes stale.
+PostgreSQL needs nothing special; allocation serialises with row locks (see the assignment
+repository).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.engine import Connection, make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+__all__ = [
+    "SQLITE_BUSY_TIMEOUT_MS",
+    "begin_write",
+    "make_engine",
+    "make_sessionmaker",
+    "session_scope",
+]
+
+SQLITE_BUSY_TIMEOUT_MS = 30_000
+# Execution option read by the SQLite "begin" listener: "DEFERRED" (default) or "IMMEDIATE".
+_BEGIN_MODE = "demeanor_sqlite_begin"
+
+
+def _install_sqlite_hooks(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        # Hand transaction control to SQLAlchemy (we emit BEGIN ourselves, below).
+        dbapi_connection.isolation_level = None
+        cursor = dbapi_connection.cursor()
+        try:
+            cursor.execute("PRAGMA journal_mode=WAL")
+            cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+            cursor.execute("PRAGMA foreign_keys=ON")
+            cursor.execute("PRAGMA synchronous=NORMAL")
+        finally:
+            cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(connection: Connection) -> None:
+        mode = connection.get_execution_options().get(_BEGIN_MODE, "DEFERRED")
+        if mode not in ("DEFERRED", "IMMEDIATE"):
+            raise ValueError(f"{_BEGIN_MODE}={mode!r}; allowed: 'DEFERRED' or 'IMMEDIATE'")
+        connection.exec_driver_sql(f"BEGIN {mode}")
+
+
+def make_engine(url: str, **kwargs: Any) -> Engine:
+    """Build an engine for ``url`` (``sqlite:///FILE`` or ``postgresql+psycopg://...``).
+
+    Extra keyword arguments go to :func:`sqlalchemy.create_engine`.
+    """
+    parsed = make_url(url)
+    if parsed.get_backend_name() == "sqlite":
+        connect_args = dict(kwargs.pop("connect_args", {}))
+        # Routes run in a thread pool; a pooled connection may serve several threads in turn.
+        connect_args.setdefault("check_same_thread", False)
+        connect_args.setdefault("timeout", SQLITE_BUSY_TIMEOUT_MS / 1000)
+        engine = create_engine(url, connect_args=connect_args, **kwargs)
+        _install_sqlite_hooks(engine)
+        return engine
+    kwargs.setdefault("pool_pre_ping", True)
+    return create_engine(url, **kwargs)
+
+
+def make_sessionmaker(engine: Engine | Connection, **kwargs: Any) -> sessionmaker[Session]:
+    """A session factory; objects stay usable after commit (``expire_on_commit=False``)."""
+    kwargs.setdefault("expire_on_commit", False)
+    return sessionmaker(bind=engine, **kwargs)
+
+
+def begin_write(session: Session) -> None:
+    """Declare that this unit of work will write, before its first statement.
+
+    On SQLite this begins the transaction with ``BEGIN IMMEDIATE`` (the write lock is taken now,
+    waiting up to the busy timeout), which makes read-then-write units of work safe under
+    concurrency. Elsewhere, or when the session has already begun (or is bound to an outer test
+    connection), it does nothing.
+    """
+    bind = session.get_bind()
+    if not isinstance(bind, Engine) or bind.dialect.name != "sqlite":
+        return
+    if session.in_transaction():
+        return
+    session.connection(execution_options={_BEGIN_MODE: "IMMEDIATE"})
+
+
+@contextmanager
+def session_scope(
+    factory: sessionmaker[Session], *, write: bool = True
+) -> Iterator[Session]:
+    """One unit of work: commit once on success, roll back on any error, always close.
+
+    ``write=True`` (the default) begins it with :func:`begin_write`.
+    """
+    session = factory()
+    try:
+        if write:
+            begin_write(session)
+        yield session
+        session.commit()
+    except BaseException:
+        session.rollback()
+        raise
+    finally:
+        session.close()

@@ -1,0 +1,1 @@
+"""Repositories: every select() of the application lives in these modules."""

@@ -1,0 +1,54 @@
+"""The FastAPI application factory.
+
+Nothing is built at import time: ``create_app(settings)`` returns an app whose lifespan creates
+the engine and session factory and puts them, with the settings, on ``app.state``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from service.config import Settings, get_settings
+from service.db.engine import make_engine, make_sessionmaker
+from service.web.error_handlers import install_error_handlers
+
+__all__ = ["create_app"]
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the web application for ``settings`` (the environment's when omitted)."""
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        engine = make_engine(settings.database_url)
+        app.state.engine = engine
+        app.state.sessionmaker = make_sessionmaker(engine)
+        try:
+            yield
+        finally:
+            engine.dispose()
+
+    app = FastAPI(
+        title="Demeanor",
+        summary="Crowdsourced perception studies of gait and a data-driven dominance model.",
+        version="0.1.0",
+        lifespan=lifespan,
+        max_body_size=settings.max_body_bytes,
+    )
+    app.state.settings = settings
+    install_error_handlers(app)
+    _include_routers(app, settings)
+    return app
+
+
+def _include_routers(app: FastAPI, settings: Settings) -> None:
+    # Imported here so importing service.web.app builds nothing and pulls no route module.
+    from service.web.routes import health
+
+    app.include_router(health.router)
+    # ---- ROUTER LIST: one line per router (engineers D, G, H add theirs here) ----
+    # ---- END ROUTER LIST ----

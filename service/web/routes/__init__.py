@@ -1,0 +1,1 @@
+"""HTTP routers, one module per area; ``service.web.app`` includes them."""

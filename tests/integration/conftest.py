@@ -1,0 +1,150 @@
+"""Shared database fixtures: every integration test runs on SQLite and on PostgreSQL.
+
+* ``database_url`` (session scope, parametrised ``sqlite`` / ``postgres``): an empty database, a
+  temporary SQLite file or a fresh PostgreSQL database ``demeanor_test_<hex>`` on 127.0.0.1:5432
+  dropped at the end. Without a reachable server the postgres half skips with the reason, except
+  under ``CI=true`` where it fails.
+* ``migrated_url`` (session scope): the same database migrated to head once.
+* ``sessionmaker_`` (per test): sessions bound to one connection inside an outer transaction
+  (``join_transaction_mode="create_savepoint"``) that is rolled back after the test, so a test sees
+  only its own rows and can assert exact counts. ``session.commit()`` inside works as usual.
+* ``app`` / ``client`` (per test): ``create_app(Settings(database_url=migrated_url,
+  embedded_worker=False, data_dir=tmp_path))`` and a ``TestClient`` running its lifespan. These
+  commit for real into the shared migrated database, so tests using them must create their own
+  uniquely named rows (``unique_slug`` helps) and count only those.
+* ``fresh_database_url`` (per test, parametrised like ``database_url``): an empty database of its
+  own, for tests that migrate up and down or need exclusive tables.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.db.engine import make_engine
+from service.db.migrate import migrate
+
+IN_CI = os.environ.get("CI", "").lower() == "true"
+POSTGRES_ADMIN_URL = os.environ.get(
+    "DEMEANOR_TEST_POSTGRES_URL", "postgresql://postgres@127.0.0.1:5432/test"
+)
+DATABASE_KINDS = ["sqlite", pytest.param("postgres", marks=pytest.mark.postgres)]
+
+
+def _postgres_unavailable(reason: str) -> None:
+    message = f"PostgreSQL at {POSTGRES_ADMIN_URL} is not usable: {reason}"
+    if IN_CI:
+        pytest.fail(message)
+    pytest.skip(message)
+
+
+def _admin_connection() -> Any:
+    import psycopg
+
+    try:
+        return psycopg.connect(POSTGRES_ADMIN_URL, autocommit=True, connect_timeout=3)
+    except psycopg.OperationalError as exc:
+        _postgres_unavailable(str(exc).strip().splitlines()[0] if str(exc) else repr(exc))
+        raise  # unreachable: skip/fail raise
+
+
+def _sqlalchemy_postgres_url(database: str) -> str:
+    base = POSTGRES_ADMIN_URL.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://", 1)
+    return f"{base}/{database}"
+
+
+def _create_database(kind: str, folder: Path) -> tuple[str, Callable[[], None]]:
+    """Create an empty database of ``kind``; return its URL and a function that drops it."""
+    if kind == "sqlite":
+        path = folder / f"demeanor_{secrets.token_hex(4)}.db"
+
+        def drop_sqlite() -> None:
+            for suffix in ("", "-wal", "-shm"):
+                Path(f"{path}{suffix}").unlink(missing_ok=True)
+
+        return f"sqlite:///{path}", drop_sqlite
+    name = f"demeanor_test_{secrets.token_hex(6)}"
+    with _admin_connection() as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+
+    def drop_postgres() -> None:
+        with _admin_connection() as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+    return _sqlalchemy_postgres_url(name), drop_postgres
+
+
+@pytest.fixture(scope="session", params=DATABASE_KINDS)
+def database_kind(request: pytest.FixtureRequest) -> str:
+    return str(request.param)
+
+
+@pytest.fixture(scope="session")
+def database_url(database_kind: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    url, drop = _create_database(database_kind, tmp_path_factory.mktemp("db"))
+    try:
+        yield url
+    finally:
+        drop()
+
+
+@pytest.fixture
+def fresh_database_url(database_kind: str, tmp_path: Path) -> Iterator[str]:
+    url, drop = _create_database(database_kind, tmp_path)
+    try:
+        yield url
+    finally:
+        drop()
+
+
+@pytest.fixture(scope="session")
+def migrated_url(database_url: str) -> str:
+    migrate(database_url)
+    return database_url
+
+
+@pytest.fixture
+def sessionmaker_(migrated_url: str) -> Iterator[sessionmaker[Session]]:
+    engine = make_engine(migrated_url)
+    connection = engine.connect()
+    outer = connection.begin()
+    try:
+        yield sessionmaker(
+            bind=connection,
+            expire_on_commit=False,
+            join_transaction_mode="create_savepoint",
+        )
+    finally:
+        outer.rollback()
+        connection.close()
+        engine.dispose()
+
+
+@pytest.fixture
+def unique_slug() -> Callable[[str], str]:
+    """``unique_slug("journey")`` -> ``"journey-3f9a1c2b"``: a study slug no other test uses."""
+    return lambda prefix="study": f"{prefix}-{secrets.token_hex(4)}"
+
+
+@pytest.fixture
+def app(migrated_url: str, tmp_path: Path) -> Any:
+    from service.config import Settings
+    from service.web.app import create_app
+
+    return create_app(
+        Settings(database_url=migrated_url, embedded_worker=False, data_dir=tmp_path)
+    )
+
+
+@pytest.fixture
+def client(app: Any) -> Iterator[Any]:
+    from fastapi.testclient import TestClient
+
+    with TestClient(app) as test_client:
+        yield test_client
