@@ -6,6 +6,8 @@ caller cannot tell the reasons for a refusal apart by the exception they would g
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
 
@@ -23,9 +25,14 @@ MIN_PASSWORD_LENGTH = 10
 MAX_PASSWORD_LENGTH = 1024
 
 _HASHER = PasswordHasher()
-# Verified against when the e-mail is unknown, so an unknown account costs the same time as a
-# wrong password and the response time does not reveal which accounts exist.
-_DUMMY_HASH = _HASHER.hash("not a real password: equalises the timing of unknown accounts")
+
+
+@lru_cache(maxsize=1)
+def _dummy_hash() -> str:
+    # Verified against when the e-mail is unknown, so an unknown account costs the same time as
+    # a wrong password and the response time does not reveal which accounts exist. Built on first
+    # use, not at import.
+    return _HASHER.hash("not a real password: equalises the timing of unknown accounts")
 
 
 def check_password_policy(password: str) -> None:
@@ -50,9 +57,10 @@ def verify_password(password_hash: str | None, password: str) -> bool:
     if len(password) > MAX_PASSWORD_LENGTH:
         return False
     try:
-        return _HASHER.verify(password_hash or _DUMMY_HASH, password) and password_hash is not None
+        matched = _HASHER.verify(password_hash or _dummy_hash(), password)
     except (VerifyMismatchError, VerificationError, InvalidHashError):
         return False
+    return matched and password_hash is not None
 
 
 def needs_rehash(password_hash: str) -> bool:

@@ -13,6 +13,7 @@ from fastapi import FastAPI
 
 from service.config import Settings, get_settings
 from service.db.engine import make_engine, make_sessionmaker
+from service.web.auth import bootstrap_admin, install_sessions
 from service.web.error_handlers import install_error_handlers
 
 __all__ = ["create_app"]
@@ -27,6 +28,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine = make_engine(settings.database_url)
         app.state.engine = engine
         app.state.sessionmaker = make_sessionmaker(engine)
+        bootstrap_admin(app.state.sessionmaker, settings)
         try:
             yield
         finally:
@@ -41,6 +43,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     install_error_handlers(app)
+    install_sessions(app, settings)
     _include_routers(app, settings)
     return app
 
@@ -51,4 +54,6 @@ def _include_routers(app: FastAPI, settings: Settings) -> None:
 
     app.include_router(health.router)
     # ---- ROUTER LIST: one line per router (engineers D, G, H add theirs here) ----
+    from service.web.routes import admin  # H: login, landing, exports (guarded inside)
+    app.include_router(admin.router)
     # ---- END ROUTER LIST ----

@@ -1,0 +1,115 @@
+"""Researcher routes: the /admin sign-in and landing pages, researcher JSON and CSV exports.
+
+``router`` is the one object app.py includes. It joins a public router (the login form only) and
+a protected one that gets ``require_researcher`` once, where it is included below, so no route
+added to ``protected`` can forget it.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Form, Request
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+
+from service.accounts import authenticate
+from service.db.models.auth import User
+from service.db.repositories.accounts import study_progress
+from service.web.auth import csrf_token, require_csrf, require_researcher, sign_in, sign_out
+from service.web.deps import DbSession
+from service.web.templating import get_templates
+
+__all__ = ["EXPORT_KINDS", "protected", "public", "router"]
+
+EXPORT_KINDS = ("labels", "responses", "participants", "features")
+# Deliberately one message for an unknown e-mail and a wrong password.
+LOGIN_REFUSED = "The e-mail address or the password is not correct."
+
+public = APIRouter(include_in_schema=False)
+protected = APIRouter()
+
+
+def _safe_next(target: str | None) -> str:
+    """A same-site path to return to after sign-in; anything else becomes /admin."""
+    if not target or not target.startswith("/") or target.startswith("//") or "\\" in target:
+        return "/admin"
+    return target
+
+
+def _login_page(request: Request, *, status_code: int, next_: str, email: str = "",
+                error: str | None = None) -> HTMLResponse:
+    context: dict[str, Any] = {
+        "csrf_token": csrf_token(request),
+        "next": _safe_next(next_),
+        "email": email,
+        "error": error,
+    }
+    return get_templates().TemplateResponse(
+        request, "admin/login.html", context, status_code=status_code
+    )
+
+
+@public.get("/admin/login", response_class=HTMLResponse)
+def login_form(request: Request, next: str = "/admin") -> HTMLResponse:
+    return _login_page(request, status_code=200, next_=next)
+
+
+@public.post("/admin/login", dependencies=[Depends(require_csrf)], response_model=None)
+def login(
+    request: Request,
+    db: DbSession,
+    email: Annotated[str, Form(max_length=320)],
+    password: Annotated[str, Form(max_length=1024)],
+    next: Annotated[str, Form(max_length=2000)] = "/admin",
+) -> Response:
+    user = authenticate(db, email, password)
+    if user is None:
+        return _login_page(request, status_code=401, next_=next, email=email, error=LOGIN_REFUSED)
+    sign_in(request, user)
+    return RedirectResponse(_safe_next(next), status_code=303)
+
+
+Researcher = Annotated[User, Depends(require_researcher)]
+
+
+@protected.get("/admin", response_class=HTMLResponse, include_in_schema=False)
+def admin_home(request: Request, db: DbSession, user: Researcher) -> HTMLResponse:
+    context: dict[str, Any] = {
+        "studies": study_progress(db),
+        "user_email": user.email,
+        "user_role": user.role,
+        "csrf_token": csrf_token(request),
+        "export_kinds": EXPORT_KINDS,
+    }
+    return get_templates().TemplateResponse(request, "admin/index.html", context)
+
+
+@protected.post(
+    "/admin/logout", dependencies=[Depends(require_csrf)], include_in_schema=False
+)
+def logout(request: Request) -> RedirectResponse:
+    sign_out(request)
+    return RedirectResponse("/admin/login", status_code=303)
+
+
+@protected.get("/api/v1/admin/studies", tags=["researcher"])
+def list_studies(db: DbSession) -> list[dict[str, Any]]:
+    """Every study with its participants counted by status (in progress, completed, abandoned)."""
+    return [
+        {
+            "slug": p.slug,
+            "title": p.title,
+            "status": p.status,
+            "participants": {
+                "in_progress": p.in_progress,
+                "completed": p.completed,
+                "abandoned": p.abandoned,
+            },
+        }
+        for p in study_progress(db)
+    ]
+
+
+router = APIRouter()
+router.include_router(public)
+router.include_router(protected, dependencies=[Depends(require_researcher)])
