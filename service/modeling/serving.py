@@ -1,0 +1,190 @@
+"""The served model: load a model version's artifact, classify gaits, follow activations.
+
+``ActiveModelCache`` is what every app process (and ``demeanor classify``) holds: it reads the
+active-model pointer (one primary-key lookup) at most every ``refresh_s`` seconds and, when the
+id changed, loads the new artifact. So a training in one process, or a worker, is picked up by
+every other process without a restart, at the cost of one tiny query per interval.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import pickle
+import threading
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.core.classifier.labels import LEVEL3_OF_LEVEL5, LEVELS5
+from service.core.gait import Gait
+from service.core.gait.features import FEATURE_VERSION, compute_features_many
+from service.db.engine import session_scope
+from service.db.models.ml import ModelVersion
+from service.db.repositories import models as model_rows
+from service.errors import ServiceUnavailable
+
+__all__ = [
+    "ARTIFACT_FORMAT",
+    "NO_MODEL_DETAIL",
+    "ActiveModelCache",
+    "LoadedModel",
+    "dump_artifact",
+    "load_model_version",
+]
+
+ARTIFACT_FORMAT = 1
+NO_MODEL_DETAIL = "no classifier has been trained yet"
+
+
+def dump_artifact(*, level5: Any, level3: Any, feature_names: list[str]) -> tuple[bytes, str]:
+    """Pickle the fitted estimators; returns the bytes and their SHA-256 hex digest."""
+    blob = pickle.dumps(
+        {
+            "format": ARTIFACT_FORMAT,
+            "level5": level5,
+            "level3": level3,
+            "feature_version": FEATURE_VERSION,
+            "feature_names": list(feature_names),
+        },
+        protocol=pickle.HIGHEST_PROTOCOL,
+    )
+    return blob, hashlib.sha256(blob).hexdigest()
+
+
+@dataclass(frozen=True, eq=False)
+class LoadedModel:
+    """A model version ready to classify: the two fitted estimators and what describes them."""
+
+    version_id: int
+    trained_at: datetime
+    accuracy3: float | None
+    accuracy5: float | None
+    feature_version: str
+    level5: Any
+    level3: Any
+
+    def info(self) -> dict[str, Any]:
+        """The ``model`` object of the /classify answer."""
+        return {
+            "id": self.version_id,
+            "trained_at": self.trained_at.isoformat(),
+            "accuracy3": self.accuracy3,
+            "accuracy5": self.accuracy5,
+            "feature_version": self.feature_version,
+        }
+
+    def classify_features(self, features: NDArray[np.float64]) -> list[dict[str, Any]]:
+        """Answers for a (N, 29) feature matrix, one dict per row (without the model info).
+
+        ``level`` is the five-level SVM's decision, ``probabilities`` its calibrated class
+        probabilities for all five levels (0 for a level absent from the training labels),
+        ``level3`` the three-level SVM's decision (trained on the three-level labels, as the
+        paper evaluates it) and ``score`` the continuous dominance estimate in [-1, 1].
+        """
+        features = np.atleast_2d(features)
+        levels = self.level5.predict(features)
+        proba = self.level5.predict_proba(features)
+        classes = [str(c) for c in self.level5.classes_]
+        column = {c: k for k, c in enumerate(classes)}
+        levels3 = self.level3.predict(features) if self.level3 is not None else None
+        scores = np.clip(self.level5.score_estimate(features), -1.0, 1.0)
+        answers = []
+        for i, level in enumerate(levels):
+            level = str(level)
+            answers.append(
+                {
+                    "level": level,
+                    "level3": str(levels3[i]) if levels3 is not None else LEVEL3_OF_LEVEL5[level],
+                    "probabilities": {
+                        name: float(proba[i, column[name]]) if name in column else 0.0
+                        for name in LEVELS5
+                    },
+                    "score": float(scores[i]),
+                }
+            )
+        return answers
+
+    def classify(self, gaits: list[Gait]) -> list[dict[str, Any]]:
+        """Full /classify answers (with ``model``) for each gait, in order."""
+        info = self.info()
+        answers = self.classify_features(compute_features_many(gaits))
+        for answer in answers:
+            answer["model"] = info
+        return answers
+
+
+def load_model_version(version: ModelVersion) -> LoadedModel:
+    """Unpickle a version's artifact after checking its digest and feature version.
+
+    The artifact comes from this application's own database (trusted storage); the digest
+    guards against a truncated or mismatched blob, not against a hostile database.
+    """
+    digest = hashlib.sha256(version.artifact).hexdigest()
+    if digest != version.artifact_sha256:
+        raise ServiceUnavailable(
+            f"model version {version.id} is damaged: its artifact digest {digest[:12]}... "
+            f"does not match the stored {version.artifact_sha256[:12]}...; train again"
+        )
+    if version.feature_version != FEATURE_VERSION:
+        raise ServiceUnavailable(
+            f"model version {version.id} was trained on feature version "
+            f"{version.feature_version!r}, this server computes {FEATURE_VERSION!r}; train again"
+        )
+    payload = pickle.loads(version.artifact)  # trusted: our own database
+    if not isinstance(payload, dict) or payload.get("format") != ARTIFACT_FORMAT:
+        raise ServiceUnavailable(
+            f"model version {version.id} has an artifact in an unknown format; train again"
+        )
+    return LoadedModel(
+        version_id=version.id,
+        trained_at=version.trained_at,
+        accuracy3=version.accuracy3,
+        accuracy5=version.accuracy5,
+        feature_version=version.feature_version,
+        level5=payload["level5"],
+        level3=payload["level3"],
+    )
+
+
+class ActiveModelCache:
+    """The active model of one database, refreshed at most every ``refresh_s`` seconds.
+
+    Thread-safe: concurrent requests share one loaded model; a reload happens once.
+    """
+
+    def __init__(self, factory: sessionmaker[Session], *, refresh_s: float = 1.0) -> None:
+        if refresh_s < 0:
+            raise ValueError(f"refresh_s is {refresh_s!r}; expected a number >= 0")
+        self._factory = factory
+        self._refresh_s = refresh_s
+        self._lock = threading.Lock()
+        self._model: LoadedModel | None = None
+        self._checked_at = -float("inf")
+
+    def get(self) -> LoadedModel:
+        """The active model; ``ServiceUnavailable`` (503) when none has been trained."""
+        now = time.monotonic()
+        model = self._model
+        if model is not None and now - self._checked_at < self._refresh_s:
+            return model
+        with self._lock:
+            if self._model is not None and now - self._checked_at < self._refresh_s:
+                return self._model
+            with session_scope(self._factory, write=False) as session:
+                active_id = model_rows.active_model_version_id(session)
+                if active_id is None:
+                    self._model = None
+                elif self._model is None or self._model.version_id != active_id:
+                    self._model = load_model_version(
+                        model_rows.get_model_version(session, active_id)
+                    )
+            self._checked_at = time.monotonic()
+            if self._model is None:
+                raise ServiceUnavailable(NO_MODEL_DETAIL)
+            return self._model
+
