@@ -15,6 +15,7 @@ __all__ = [
     "NotFound",
     "ServiceUnavailable",
     "Unauthorized",
+    "Unprocessable",
 ]
 
 
@@ -46,6 +47,12 @@ class NotFound(DemeanorError):
 
 class Conflict(DemeanorError):
     status_code = 409
+
+
+class Unprocessable(DemeanorError):
+    """A payload that parsed but breaks a rule known only to the use case (e.g. item names)."""
+
+    status_code = 422
 
 
 class Gone(DemeanorError):
