@@ -1,5 +1,8 @@
 """Gaits: the 16-joint skeleton, importers, the 29 features and synthetic walkers."""
 
+from service.core.gait.arrays import gait_from_json_obj, read_joint_array, write_joint_array
+from service.core.gait.bvh import BvhMotion, BvhParseError, parse_bvh, read_bvh
+from service.core.gait.cleanup import CleanupError, CleanupOptions
 from service.core.gait.gait import (
     JOINT_INDEX,
     JOINT_NAMES,
@@ -12,8 +15,12 @@ from service.core.gait.gait import (
     GaitValidationError,
     validate_frames,
 )
+from service.core.gait.loading import GAIT_SUFFIXES, expand_gait_paths, gait_from_bvh, load_gait
+from service.core.gait.skeleton import SKELETON_PRESETS, SkeletonMappingError, auto_joint_map
+from service.core.gait.units import UnitsError
 
 __all__ = [
+    "GAIT_SUFFIXES",
     "JOINT_INDEX",
     "JOINT_NAMES",
     "MAX_FPS",
@@ -21,7 +28,23 @@ __all__ = [
     "MIN_FPS",
     "MIN_FRAMES",
     "N_JOINTS",
+    "SKELETON_PRESETS",
+    "BvhMotion",
+    "BvhParseError",
+    "CleanupError",
+    "CleanupOptions",
     "Gait",
     "GaitValidationError",
+    "SkeletonMappingError",
+    "UnitsError",
+    "auto_joint_map",
+    "expand_gait_paths",
+    "gait_from_bvh",
+    "gait_from_json_obj",
+    "load_gait",
+    "parse_bvh",
+    "read_bvh",
+    "read_joint_array",
     "validate_frames",
+    "write_joint_array",
 ]

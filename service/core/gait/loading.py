@@ -1,0 +1,207 @@
+"""Loading gaits from files: BVH motion capture and joint arrays, into metres and 16 joints.
+
+``load_gait`` is the one entry point the commands, the importer and the benchmarks use; it
+dispatches by suffix (.bvh, .npy, .json, .csv). ``gait_from_bvh`` does the BVH part for a parsed
+file already in memory (an upload, for example).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.core.gait.arrays import ARRAY_SUFFIXES, JointArrayError, read_joint_array
+from service.core.gait.bvh import BvhMotion, read_bvh
+from service.core.gait.cleanup import CleanupOptions, apply_cleanup
+from service.core.gait.gait import JOINT_NAMES, Gait
+from service.core.gait.skeleton import (
+    SKELETON_PRESETS,
+    SkeletonMappingError,
+    auto_joint_map,
+    check_joint_map,
+    detect_preset,
+)
+from service.core.gait.units import UnitChoice, detect_units, resolve_units
+
+__all__ = ["GAIT_SUFFIXES", "expand_gait_paths", "gait_from_bvh", "load_gait"]
+
+GAIT_SUFFIXES: tuple[str, ...] = (".bvh", *ARRAY_SUFFIXES)
+
+SkeletonArg = str | Mapping[str, str]
+
+
+def expand_gait_paths(paths: Iterable[str | Path]) -> list[Path]:
+    """Files to load: files as given, folders expanded to their gait files, recursively, sorted.
+
+    A folder contributes every file below it whose suffix is one of ``GAIT_SUFFIXES``
+    (case-insensitive), in sorted order; files given explicitly keep the caller's order and are
+    not filtered by suffix here (``load_gait`` refuses a wrong one with a clear message).
+    Duplicates are dropped, keeping the first.
+
+    Raises
+    ------
+    FileNotFoundError
+        For a path that does not exist.
+    """
+    out: list[Path] = []
+    seen: set[Path] = set()
+    for raw in paths:
+        path = Path(raw)
+        if path.is_dir():
+            found = sorted(
+                p for p in path.rglob("*") if p.is_file() and p.suffix.lower() in GAIT_SUFFIXES
+            )
+        elif path.exists():
+            found = [path]
+        else:
+            raise FileNotFoundError(f"{path}: no such file or folder")
+        for p in found:
+            key = p.resolve()
+            if key not in seen:
+                seen.add(key)
+                out.append(p)
+    return out
+
+
+def load_gait(
+    path: str | Path,
+    *,
+    skeleton: SkeletonArg = "auto",
+    units: str | float = "auto",
+    cleanup: CleanupOptions | None = None,
+    fps: float | None = None,
+) -> Gait:
+    """Load one gait file into canonical 16 joints, metres, y up.
+
+    Parameters
+    ----------
+    path : path
+        A .bvh, .npy, .json or .csv file.
+    skeleton : str or mapping
+        BVH only: ``"auto"`` (a preset detected by joint names, else ``auto_joint_map``), a
+        preset name from ``SKELETON_PRESETS``, or a mapping canonical joint -> source joint.
+    units : str or float
+        ``"auto"``, ``m``, ``cm``, ``mm``, ``in``, ``ft`` or metres per unit. For BVH ``"auto"``
+        takes the preset's known unit, else ``detect_units`` (standing height); for joint arrays
+        the declared unit or metres (see ``arrays``).
+    cleanup : CleanupOptions, optional
+        Clean-up steps; none by default.
+    fps : float, optional
+        Joint arrays only: the frame rate (a BVH carries its own).
+
+    Returns
+    -------
+    Gait
+        ``source`` is the path; ``metadata`` has ``skeleton``, ``metres_per_unit``,
+        ``unit_rule``, ``source_frames`` (frames before clean-up), ``joint_map`` (BVH) and
+        ``cleanup`` (when asked).
+
+    Raises
+    ------
+    FileNotFoundError
+        If the file does not exist.
+    GaitValidationError
+        Its subclasses ``BvhParseError``, ``SkeletonMappingError``, ``UnitsError``,
+        ``JointArrayError`` or ``CleanupError`` for a file that cannot be loaded as asked.
+    """
+    file = Path(path)
+    suffix = file.suffix.lower()
+    if suffix not in GAIT_SUFFIXES:
+        raise JointArrayError(
+            f"{file}: unsupported suffix {file.suffix!r}; "
+            f"expected one of {', '.join(GAIT_SUFFIXES)}"
+        )
+    if not file.is_file():
+        raise FileNotFoundError(f"{file}: no such file")
+    if suffix == ".bvh":
+        if fps is not None:
+            raise JointArrayError(f"{file}: fps is given ({fps!r}) but a BVH file has its own")
+        motion = read_bvh(file)
+        try:
+            return gait_from_bvh(
+                motion, skeleton=skeleton, units=units, cleanup=cleanup, source=str(file)
+            )
+        except SkeletonMappingError as exc:
+            raise type(exc)(f"{file}: {exc}") from exc
+    if not (isinstance(skeleton, str) and skeleton in {"auto", "canonical"}):
+        raise SkeletonMappingError(
+            f"{file}: skeleton {skeleton!r} applies to BVH files; joint arrays are already in "
+            "the canonical 16-joint order (use joint_names in JSON or a CSV header to reorder)"
+        )
+    gait = read_joint_array(file, units=units, fps=fps)
+    if cleanup is None or not cleanup.any:
+        return gait
+    frames, report = apply_cleanup(np.asarray(gait.frames), gait.fps, cleanup)
+    return Gait(
+        frames=frames,
+        fps=gait.fps,
+        source=gait.source,
+        metadata={**gait.metadata, "cleanup": report},
+    )
+
+
+def gait_from_bvh(
+    motion: BvhMotion,
+    *,
+    skeleton: SkeletonArg = "auto",
+    units: str | float = "auto",
+    cleanup: CleanupOptions | None = None,
+    source: str = "",
+) -> Gait:
+    """A gait from a parsed BVH: map the joints, run FK, convert to metres, clean up.
+
+    See ``load_gait`` for the parameters. The unit rule recorded in the metadata is one of
+    ``"given: cm"``, ``"preset <name>: <unit> (<f> m/unit)"`` or the ``detect_units`` rule.
+    """
+    names = motion.joint_names
+    preset_name: str
+    cgspeed = False
+    known_unit: UnitChoice | None = None
+    if isinstance(skeleton, Mapping):
+        joint_map = check_joint_map(skeleton, names)
+        preset_name = "custom"
+    elif skeleton == "auto":
+        preset = detect_preset(names)
+        if preset is not None:
+            joint_map = check_joint_map(preset.joint_map, names)
+            preset_name = preset.name
+            known_unit = UnitChoice(
+                preset.metres_per_unit,
+                f"preset {preset.name}: {preset.unit_name} ({preset.metres_per_unit:g} m/unit)",
+            )
+        else:
+            joint_map = auto_joint_map(names, motion.parents, motion.rest_positions())
+            preset_name = "auto"
+            cgspeed = {"LHipJoint", "RHipJoint", "lowerback"} <= set(names)
+    elif skeleton in SKELETON_PRESETS:
+        preset = SKELETON_PRESETS[skeleton]
+        joint_map = check_joint_map(preset.joint_map, names)
+        preset_name = preset.name
+        known_unit = UnitChoice(
+            preset.metres_per_unit,
+            f"preset {preset.name}: {preset.unit_name} ({preset.metres_per_unit:g} m/unit)",
+        )
+    else:
+        raise SkeletonMappingError(
+            f"skeleton is {skeleton!r}; expected auto, one of {', '.join(SKELETON_PRESETS)}, "
+            "or a mapping of the 16 canonical joints to source joint names"
+        )
+    raw = motion.world_positions([joint_map[joint] for joint in JOINT_NAMES])
+    unit = resolve_units(units) or known_unit
+    if unit is None:
+        unit = detect_units(raw, cgspeed_candidate=cgspeed)
+    frames = raw * unit.metres_per_unit
+    metadata: dict[str, Any] = {
+        "skeleton": preset_name,
+        "metres_per_unit": unit.metres_per_unit,
+        "unit_rule": unit.rule,
+        "source_frames": motion.n_frames,
+        "joint_map": dict(joint_map),
+    }
+    if cleanup is not None and cleanup.any:
+        frames, report = apply_cleanup(frames, motion.fps, cleanup)
+        metadata["cleanup"] = report
+    return Gait(frames=frames, fps=motion.fps, source=source, metadata=metadata)

@@ -1,0 +1,263 @@
+"""load_gait and expand_gait_paths: dispatch, metadata, errors, and real-data sanity.
+
+The sanity checks run on every BVH file in ../shared/data: the import must come out in metres,
+upright, human-sized, and with left and right the right way round.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.core.gait import (
+    JOINT_INDEX,
+    CleanupOptions,
+    Gait,
+    GaitValidationError,
+    SkeletonMappingError,
+    UnitsError,
+    expand_gait_paths,
+    load_gait,
+)
+from service.core.gait.arrays import JointArrayError
+from service.core.gait.units import standing_height
+from tests.conftest import SHARED_DATA
+
+BVH_FILES = sorted(SHARED_DATA.rglob("*.bvh")) if SHARED_DATA.is_dir() else []
+EXPECTED_PRESET = {
+    "bandai_namco": "bandai",
+    "100style": "100style",
+    "cmu_bvh11": "cmu_max",
+    "cmu_iclone": "cc_iclone",
+    "pymo_demo": "pymo",
+}
+
+
+def _family(path: Path) -> str:
+    return path.relative_to(SHARED_DATA).parts[0]
+
+
+def test_shared_data_has_the_documented_58_bvh_files(shared_data: Path) -> None:
+    assert len(sorted(shared_data.rglob("*.bvh"))) == 58
+
+
+@pytest.mark.parametrize("path", BVH_FILES, ids=lambda p: p.name)
+def test_every_shared_bvh_imports_sane(path: Path, shared_data: Path) -> None:
+    gait = load_gait(path)
+    assert isinstance(gait, Gait)
+    assert gait.source == str(path)
+    meta = gait.metadata
+    assert meta["skeleton"] == EXPECTED_PRESET[_family(path)]
+    assert meta["source_frames"] == gait.n_frames
+    assert set(meta) >= {"skeleton", "metres_per_unit", "unit_rule", "source_frames", "joint_map"}
+    frames = gait.frames
+    y = frames[..., 1]
+    head, neck, root = (y[:, JOINT_INDEX[j]] for j in ("head", "neck", "root"))
+    assert np.mean((head > neck) & (neck > root)) > 0.99
+    assert 1.0 <= standing_height(frames) <= 2.2
+    assert _median_heading_cosine(gait) > 0.5
+
+
+def _median_heading_cosine(gait: Gait) -> float:
+    """Median cosine between the root's travel and the pelvis-facing direction, while moving."""
+    f = gait.frames
+    half = max(1, round(0.25 * gait.fps))
+    root = f[:, JOINT_INDEX["root"]]
+    travel = root[2 * half :] - root[: -2 * half]
+    travel[:, 1] = 0.0
+    speed = np.linalg.norm(travel, axis=1) / (2 * half / gait.fps)
+    lateral = f[half:-half, JOINT_INDEX["left_hip"]] - f[half:-half, JOINT_INDEX["right_hip"]]
+    facing = np.cross(lateral, np.array([0.0, 1.0, 0.0]))
+    facing[:, 1] = 0.0
+    moving = speed > 0.3
+    assert moving.sum() >= 5, "the clip never walks"
+    cos = np.einsum("ti,ti->t", travel, facing)[moving] / (
+        np.linalg.norm(travel[moving], axis=1) * np.linalg.norm(facing[moving], axis=1)
+    )
+    return float(np.median(cos))
+
+
+def test_units_and_presets_are_recorded(shared_data: Path) -> None:
+    gait = load_gait(shared_data / "cmu_bvh11" / "131_01.bvh")
+    assert gait.metadata["metres_per_unit"] == pytest.approx(0.056444)
+    assert "preset cmu_max" in gait.metadata["unit_rule"]
+    assert gait.metadata["joint_map"]["neck"] == "lowerneck"
+    assert gait.fps == pytest.approx(120.0, rel=1e-4)
+
+
+def test_explicit_units_scale_positions_exactly(shared_data: Path) -> None:
+    path = shared_data / "bandai_namco" / "dataset-1" / "dataset-1_walk_normal_002.bvh"
+    in_cm = load_gait(path)
+    in_mm = load_gait(path, units="mm")
+    factor = load_gait(path, units="0.02")
+    np.testing.assert_allclose(in_mm.frames * 10, in_cm.frames, rtol=1e-12)
+    np.testing.assert_allclose(factor.frames, in_cm.frames * 2, rtol=1e-12)
+    assert in_mm.metadata["unit_rule"] == "given: mm"
+
+
+def test_named_preset_and_explicit_mapping_agree_with_auto(shared_data: Path) -> None:
+    path = shared_data / "100style" / "Rushed_FW.bvh"
+    auto = load_gait(path)
+    named = load_gait(path, skeleton="100style")
+    custom = load_gait(path, skeleton=auto.metadata["joint_map"], units="cm")
+    np.testing.assert_array_equal(auto.frames, named.frames)
+    np.testing.assert_array_equal(auto.frames, custom.frames)
+    assert custom.metadata["skeleton"] == "custom"
+
+
+def test_wrong_preset_names_the_missing_joints(shared_data: Path) -> None:
+    with pytest.raises(SkeletonMappingError, match=r"UpperArm_L.*the skeleton has"):
+        load_gait(shared_data / "100style" / "Rushed_FW.bvh", skeleton="bandai")
+    with pytest.raises(SkeletonMappingError, match="expected auto, one of bandai, 100style"):
+        load_gait(shared_data / "100style" / "Rushed_FW.bvh", skeleton="mixamo")
+
+
+def test_cleanup_is_recorded_and_off_by_default(shared_data: Path) -> None:
+    path = shared_data / "cmu_iclone" / "007_04.bvh"
+    plain = load_gait(path)
+    cleaned = load_gait(path, cleanup=CleanupOptions(drop_tpose=True))
+    assert "cleanup" not in plain.metadata
+    assert cleaned.metadata["cleanup"]["dropped_leading"] == 1
+    assert cleaned.n_frames == plain.n_frames - 1
+    assert cleaned.metadata["source_frames"] == plain.n_frames
+    np.testing.assert_array_equal(cleaned.frames, plain.frames[1:])
+
+
+def test_unsupported_suffix_and_missing_file(tmp_path: Path) -> None:
+    odd = tmp_path / "walk.c3d"
+    odd.write_bytes(b"\0")
+    with pytest.raises(JointArrayError, match=r"unsupported suffix '\.c3d'; expected one of .bvh"):
+        load_gait(odd)
+    with pytest.raises(FileNotFoundError, match=r"nope\.bvh"):
+        load_gait(tmp_path / "nope.bvh")
+
+
+def test_joint_arrays_dispatch_and_reject_bvh_options(tmp_path: Path) -> None:
+    frames = np.random.default_rng(0).normal(size=(5, 16, 3))
+    path = tmp_path / "g.json"
+    path.write_text(json.dumps({"fps": 50, "joints": frames.tolist()}))
+    gait = load_gait(path)
+    np.testing.assert_array_equal(gait.frames, frames)
+    assert gait.fps == 50.0
+    with pytest.raises(SkeletonMappingError, match="applies to BVH files"):
+        load_gait(path, skeleton="bandai")
+    npy = tmp_path / "g.npy"
+    np.save(npy, frames)
+    assert load_gait(npy, fps=25).fps == 25.0
+
+
+def test_fps_for_a_bvh_is_refused(shared_data: Path) -> None:
+    with pytest.raises(GaitValidationError, match="has its own"):
+        load_gait(shared_data / "cmu_bvh11" / "131_01.bvh", fps=30)
+
+
+def test_auto_units_error_asks_for_units(tmp_path: Path) -> None:
+    # A tiny figure: 0.3 units from head to feet fits no candidate unit.
+    text = _tiny_walker_bvh(scale=0.15)
+    path = tmp_path / "tiny.bvh"
+    path.write_text(text)
+    with pytest.raises(UnitsError, match="pass --units"):
+        load_gait(path)
+    assert load_gait(path, units=5.0).metadata["metres_per_unit"] == 5.0
+
+
+def _tiny_walker_bvh(scale: float) -> str:
+    """A Mixamo-named skeleton standing ~1.0*scale*... units tall; two frames."""
+
+    def off(x: float, y: float, z: float) -> str:
+        return f"OFFSET {x * scale:.6f} {y * scale:.6f} {z * scale:.6f}"
+
+    leg = """JOINT {s}UpLeg
+{{ {o1}
+CHANNELS 3 Zrotation Xrotation Yrotation
+JOINT {s}Leg
+{{ {o2}
+CHANNELS 3 Zrotation Xrotation Yrotation
+JOINT {s}Foot
+{{ {o3}
+CHANNELS 3 Zrotation Xrotation Yrotation
+End Site
+{{ {o4} }}
+}} }} }}"""
+    arm = """JOINT {s}Shoulder
+{{ {o1}
+CHANNELS 3 Zrotation Xrotation Yrotation
+JOINT {s}Arm
+{{ {o2}
+CHANNELS 3 Zrotation Xrotation Yrotation
+JOINT {s}ForeArm
+{{ {o3}
+CHANNELS 3 Zrotation Xrotation Yrotation
+JOINT {s}Hand
+{{ {o4}
+CHANNELS 3 Zrotation Xrotation Yrotation
+End Site
+{{ {o4} }}
+}} }} }} }}"""
+    parts = []
+    for s, sign in (("Left", 1), ("Right", -1)):
+        parts.append(
+            leg.format(
+                s=s,
+                o1=off(sign * 1, -0.5, 0),
+                o2=off(0, -4, 0),
+                o3=off(0, -4, 0),
+                o4=off(0, -0.5, 1),
+            )
+        )
+    arms = []
+    for s, sign in (("Left", 1), ("Right", -1)):
+        arms.append(
+            arm.format(
+                s=s,
+                o1=off(sign * 0.5, 2, 0),
+                o2=off(sign * 1, 0, 0),
+                o3=off(0, -3, 0),
+                o4=off(0, -2.5, 0),
+            )
+        )
+    hierarchy = (
+        "HIERARCHY\nROOT Hips\n{ " + off(0, 9, 0) + "\nCHANNELS 6 Xposition Yposition Zposition "
+        "Zrotation Xrotation Yrotation\n"
+        + "\n".join(parts)
+        + "\nJOINT Spine\n{ "
+        + off(0, 2, 0)
+        + "\nCHANNELS 3 Zrotation Xrotation Yrotation\n"
+        + "JOINT Spine1\n{ "
+        + off(0, 2, 0)
+        + "\nCHANNELS 3 Zrotation Xrotation Yrotation\n"
+        + "\n".join(arms)
+        + "\nJOINT Neck\n{ "
+        + off(0, 2, 0)
+        + "\nCHANNELS 3 Zrotation Xrotation Yrotation\n"
+        + "JOINT Head\n{ "
+        + off(0, 1, 0)
+        + "\nCHANNELS 3 Zrotation Xrotation Yrotation\n"
+        + "End Site\n{ "
+        + off(0, 1.5, 0)
+        + " }\n} } } } }\n"
+    )
+    n_channels = 6 + 3 * (2 * 3 + 2 * 4 + 4)
+    motion = "MOTION\nFrames: 2\nFrame Time: 0.04\n" + (" ".join(["0"] * n_channels) + "\n") * 2
+    return hierarchy + motion
+
+
+def test_expand_gait_paths_sorts_folders_and_keeps_files(tmp_path: Path) -> None:
+    (tmp_path / "b").mkdir()
+    for name in ("b/2.bvh", "b/1.CSV", "b/skip.txt", "a.json", "c.npy"):
+        (tmp_path / name).write_text("")
+    got = expand_gait_paths(
+        [tmp_path / "c.npy", tmp_path / "b", tmp_path / "a.json", tmp_path / "b"]
+    )
+    assert got == [
+        tmp_path / "c.npy",
+        tmp_path / "b" / "1.CSV",
+        tmp_path / "b" / "2.bvh",
+        tmp_path / "a.json",
+    ]
+    assert expand_gait_paths([tmp_path])[0] == tmp_path / "a.json"
+    with pytest.raises(FileNotFoundError, match="missing"):
+        expand_gait_paths([tmp_path / "missing"])
