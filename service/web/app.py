@@ -56,4 +56,6 @@ def _include_routers(app: FastAPI, settings: Settings) -> None:
     # ---- ROUTER LIST: one line per router (engineers D, G, H add theirs here) ----
     from service.web.routes import admin  # H: login, landing, exports (guarded inside)
     app.include_router(admin.router)
+    from service.web.routes import pages  # D: participant pages /s/{slug} and /static
+    app.include_router(pages.router)
     # ---- END ROUTER LIST ----

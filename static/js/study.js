@@ -11,7 +11,7 @@
  *   trials are answered, and the first unanswered one is shown again from the start;
  * - the completion code (MTurk submit, Prolific redirect) is shown only after every answer is
  *   confirmed and /complete has succeeded.
- * All data goes into the page through textContent / value / attributes, never innerHTML.
+ * All data goes into the page through textContent / value / attributes, never parsed as markup.
  */
 (function () {
   "use strict";

@@ -81,8 +81,9 @@ def test_front_projection_matches_numpy_reference(page: Any, heading_deg: float)
     frames = _walk(heading, speed=1.3)
     result = page.evaluate("f => DemeanorPlayer.projectFront(f)", frames.tolist())
     np.testing.assert_allclose(result["forward"], [np.sin(heading), np.cos(heading)], atol=1e-9)
-    np.testing.assert_allclose(np.array(result["points"]), _reference_front(frames, heading),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        np.array(result["points"]), _reference_front(frames, heading), atol=1e-9
+    )
 
 
 def test_walker_left_hand_is_on_the_viewers_right(page: Any) -> None:
@@ -100,8 +101,8 @@ def test_walking_in_place_takes_the_heading_from_the_pelvis(page: Any) -> None:
 
 
 @pytest.mark.parametrize(
-    ("elapsed", "fps", "expected"), [(0.0, 30.0, 0), (0.0333, 30.0, 0), (0.034, 30.0, 1),
-                                     (1.0, 120.0, 120), (2.49, 24.0, 59)]
+    ("elapsed", "fps", "expected"),
+    [(0.0, 30.0, 0), (0.0333, 30.0, 0), (0.034, 30.0, 1), (1.0, 120.0, 120), (2.49, 24.0, 59)],
 )
 def test_frame_is_floor_of_elapsed_times_fps(
     page: Any, elapsed: float, fps: float, expected: int
