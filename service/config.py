@@ -43,6 +43,8 @@ class Settings(BaseSettings):
     max_participant_body_bytes: int = 16 * 1024
     # Run a queue consumer inside the app process (the single-machine default).
     embedded_worker: bool = True
+    # How often (seconds) an app process checks which model version is active; 0 = every request.
+    model_refresh_s: float = 1.0
     https_only_cookies: bool = False
     public_base_url: str | None = None
 
