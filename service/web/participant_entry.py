@@ -119,7 +119,10 @@ def parse_entry(params: Mapping[str, str]) -> Entry:
             raise BadRequest(
                 "a Prolific link needs PROLIFIC_PID; received STUDY_ID/SESSION_ID only"
             )
-        ids = {"study_id": prolific["STUDY_ID"], "session_id": prolific["SESSION_ID"]}
+        ids = {
+            "prolific_study_id": prolific["STUDY_ID"],
+            "prolific_session_id": prolific["SESSION_ID"],
+        }
         return Entry(
             platform="prolific",
             worker_id=prolific["PROLIFIC_PID"],

@@ -146,22 +146,46 @@
     var body = { platform: config.platform, worker_id: workerId };
     var ids = config.platform_ids || {};
     Object.keys(ids).forEach(function (k) { if (ids[k] !== null && ids[k] !== "") body[k] = ids[k]; });
-    if (record.demographics) body.demographics = record.demographics;
-    body.consent = true;
+    // Creating the session is the participant's consent: it happens only after they agreed.
     show("loading");
     return request("POST", config.api.sessions, body).then(function (res) {
       if (res.status === 201 || res.status === 200) {
         record.token = res.body.token;
         trials = res.body.trials || [];
         saveRecord();
-        // A worker returning from another browser resumes: ask the server what is answered.
-        var ready = res.body.resumed ? fetchState() : Promise.resolve(true);
-        return ready.then(function (known) { if (known) show("instructions"); });
+        markAnswered(trials);
+        return sendDemographics().then(function (ok) {
+          if (!ok) return;
+          if (record.stage === "trials") nextTrial(); else show("instructions");
+        });
       } else if (res.status === 409) {
-        window.location.replace(config.completed_url);
+        // Already completed, or the study stopped taking participants: the page says which.
+        window.location.replace(config.completed_url + "?platform=" + encodeURIComponent(config.platform) +
+          "&worker_id=" + encodeURIComponent(workerId));
       } else {
         fail(detailOf(res.body, res.status));
       }
+    });
+  }
+
+  function markAnswered(list) {
+    (list || []).forEach(function (t) {
+      if (t.answered) record.answered[String(t.id)] = true;
+    });
+    saveRecord();
+  }
+
+  /* Optional demographics, sent once the session exists (retried like answers). */
+  function sendDemographics() {
+    if (!record.demographics || record.demographics_sent) return Promise.resolve(true);
+    return request("POST", sessionUrl("/demographics"), record.demographics).then(function (res) {
+      if (res.status === 200 || res.status === 201 || res.status === 204) {
+        record.demographics_sent = true;
+        saveRecord();
+        return true;
+      }
+      fail("Your answers about yourself could not be stored: " + detailOf(res.body, res.status));
+      return false;
     });
   }
 
@@ -172,11 +196,10 @@
       if (res.status !== 200) { fail(detailOf(res.body, res.status)); return null; }
       var state = res.body || {};
       trials = state.trials || trials;
-      trials.forEach(function (t) {
-        if (t.answered || t.response || t.ratings) record.answered[t.id] = true;
-      });
-      if (state.completion_code) {
-        record.completion = { completion_code: state.completion_code, redirect_url: state.redirect_url || null };
+      markAnswered(trials);
+      var completion = state.completion || (state.completion_code ? state : null);
+      if (completion && completion.completion_code) {
+        record.completion = { completion_code: completion.completion_code, redirect_url: completion.redirect_url || null };
       }
       saveRecord();
       return true;
@@ -188,16 +211,19 @@
     return fetchState().then(function (known) {
       if (known === null) return;
       if (known === false) {
-        // The server no longer knows this token (a reset database, an expired session):
-        // start again as a new session; the worker id stays the same.
-        var demographics = record.demographics;
-        record = { pending: {}, answered: {}, consented: true, demographics: demographics };
+        // The server no longer knows this token: signing up again with the same worker id
+        // resumes the same trials under a new token (the API rotates tokens on resume). Unsent
+        // answers stay queued; their trial ids are unchanged.
+        delete record.token;
         saveRecord();
         return createSession();
       }
       flushPending();
-      if (record.stage !== "trials") { show("instructions"); return; }
-      nextTrial();
+      return sendDemographics().then(function (ok) {
+        if (!ok) return;
+        if (record.stage !== "trials") { show("instructions"); return; }
+        nextTrial();
+      });
     });
   }
 
@@ -346,14 +372,17 @@
     });
   }
 
+  var shownAt = null;
+
   function showTrial(index) {
     var trial = trials[index];
     currentIndex = index;
+    shownAt = new Date().toISOString();
     if (player) player.stop();
     player = null;
     $("trial-number").textContent = String(index + 1);
     updateProgress();
-    var instruction = trial.instruction || (trial.attention_check && trial.attention_check.instruction) || "";
+    var instruction = trial.instruction || "";
     $("attention-instruction").textContent = instruction;
     $("attention-instruction").hidden = !instruction;
     $("trial-error").hidden = true;
@@ -399,8 +428,8 @@
       ratings: ratings,
       watched_ms: player.watchedMs(),
       dropped_frames: player.droppedFrames(),
-      viewings: player.viewings,
-      answered_at_client: new Date().toISOString(),
+      client_shown_at: shownAt,
+      client_answered_at: new Date().toISOString(),
     };
     saveRecord();
     flushPending();

@@ -56,7 +56,7 @@ def test_mturk_without_worker_id_names_what_is_missing() -> None:
 def test_prolific_ids_are_read() -> None:
     entry = parse_entry({"PROLIFIC_PID": "p1", "STUDY_ID": "s1", "SESSION_ID": "x1"})
     assert (entry.platform, entry.worker_id) == ("prolific", "p1")
-    assert entry.platform_ids == {"study_id": "s1", "session_id": "x1"}
+    assert entry.platform_ids == {"prolific_study_id": "s1", "prolific_session_id": "x1"}
 
 
 def test_prolific_without_pid_is_refused() -> None:

@@ -135,7 +135,7 @@ def test_hostile_study_texts_and_worker_ids_are_escaped(
     # ...and the ids and the item label reach study.js intact through inert JSON.
     config = _page_config(body)
     assert config["worker_id"] == HOSTILE
-    assert config["platform_ids"]["study_id"] == HOSTILE
+    assert config["platform_ids"]["prolific_study_id"] == HOSTILE
     assert config["items"][2]["label"] == HOSTILE
 
 
@@ -232,6 +232,38 @@ def test_completed_page_for_direct_participants(
     response = client.get(f"/s/{seeded.slug}/completed")
     assert response.status_code == 200
     assert "You have already completed this study" in response.text
+
+
+def test_completed_page_tells_completed_from_closed_for_a_known_worker(
+    client: Any, make_study: Callable[..., SeededStudy], committed: sessionmaker[Session]
+) -> None:
+    open_study = make_study()
+    with session_scope(committed) as session:
+        session.add(
+            Participant(
+                study_id=open_study.study_id,
+                dataset_id=open_study.dataset_id,
+                token_hash=f"{open_study.slug:1<64}"[:64],
+                platform="direct",
+                worker_id="direct-abc",
+                status="completed",
+            )
+        )
+    done = client.get(
+        f"/s/{open_study.slug}/completed", params={"platform": "direct", "worker_id": "direct-abc"}
+    )
+    assert "You have already completed this study" in done.text
+    unknown = client.get(
+        f"/s/{open_study.slug}/completed", params={"platform": "direct", "worker_id": "direct-new"}
+    )
+    assert unknown.status_code == 409
+    assert "could not start" in unknown.text
+    closed = make_study(status="closed")
+    refused = client.get(
+        f"/s/{closed.slug}/completed", params={"platform": "direct", "worker_id": "direct-new"}
+    )
+    assert refused.status_code == 403
+    assert "not taking participants" in refused.text
 
 
 @pytest.mark.parametrize("status", ["draft", "paused", "closed"])

@@ -44,7 +44,7 @@ def _contexts() -> dict[str, dict[str, Any]]:
     entry = Entry(
         platform="prolific",
         worker_id=HOSTILE,
-        platform_ids={"study_id": HOSTILE, "session_id": "s"},
+        platform_ids={"prolific_study_id": HOSTILE, "prolific_session_id": "s"},
     )
     return {
         "base.html": {},
@@ -113,7 +113,7 @@ def test_config_json_in_study_page_is_inert_and_round_trips() -> None:
     decoded = json.loads(embedded)
     assert decoded["worker_id"] == HOSTILE
     assert decoded["items"][0]["label"] == HOSTILE
-    assert decoded["platform_ids"]["study_id"] == HOSTILE
+    assert decoded["platform_ids"]["prolific_study_id"] == HOSTILE
 
 
 def test_templates_live_in_the_project() -> None:

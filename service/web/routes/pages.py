@@ -35,7 +35,7 @@ router.routes.append(Mount("/static", app=StaticFiles(directory=STATIC_DIR), nam
 GENDER_OPTIONS: tuple[tuple[str, str], ...] = (
     ("female", "Female"),
     ("male", "Male"),
-    ("another", "Another gender"),
+    ("other", "Another gender"),
     ("prefer_not_to_say", "Prefer not to say"),
 )
 # Pages are per participant and change as they go; never let a proxy or the browser cache them.
@@ -110,13 +110,7 @@ def study_entry(slug: str, request: Request, db: DbSession) -> Response:
         context = {"study": study, "trials_hint": _trials_hint(db, study)}
         return _render(request, "participant/preview.html", context)
     if study.status != StudyStatus.OPEN.value:
-        return _message(
-            request,
-            403,
-            "This study is not taking participants",
-            ["The study is not open at the moment. Please try again later."],
-            study.title,
-        )
+        return _not_open(request, study.title)
     if entry.worker_id is not None:
         # A direct visitor's id lives in their browser; study.js asks the API and comes to
         # /completed on its 409. Platform workers are known here already.
@@ -129,6 +123,16 @@ def study_entry(slug: str, request: Request, db: DbSession) -> Response:
         "config": _page_config(slug, entry, study),
     }
     return _render(request, "participant/study.html", context)
+
+
+def _not_open(request: Request, study_title: str) -> Response:
+    return _message(
+        request,
+        403,
+        "This study is not taking participants",
+        ["The study is not open at the moment. Please try again later."],
+        study_title,
+    )
 
 
 def _already_completed(request: Request, study_title: str) -> Response:
@@ -145,11 +149,39 @@ def _already_completed(request: Request, study_title: str) -> Response:
 
 
 @router.get("/s/{slug}/completed", response_class=HTMLResponse)
-def study_already_completed(slug: str, request: Request, db: DbSession) -> Response:
-    """Where the journey sends a participant the API answered 409 (already completed)."""
+def study_already_completed(
+    slug: str,
+    request: Request,
+    db: DbSession,
+    platform: str | None = None,
+    worker_id: str | None = None,
+) -> Response:
+    """Where the journey goes when the API refuses a sign-up with 409.
+
+    The API says 409 both for a worker who already completed and for a study that stopped
+    taking participants; with ``platform`` and ``worker_id`` this page tells which.
+    """
     study = get_study(db, slug)
     if study is None:
         return _message(
             request, 404, "Study not found", [f"There is no study at the address {slug!r}."]
         )
+    if platform is not None and worker_id is not None:
+        participant = find_participant(db, study.id, platform, worker_id)
+        completed = (
+            participant is not None and participant.status == ParticipantStatus.COMPLETED.value
+        )
+        if not completed and study.status != StudyStatus.OPEN.value:
+            return _not_open(request, study.title)
+        if not completed:
+            return _message(
+                request,
+                409,
+                "The study could not start",
+                [
+                    "Please open the study link again. If this keeps happening, contact the "
+                    "researcher."
+                ],
+                study.title,
+            )
     return _already_completed(request, study.title)
