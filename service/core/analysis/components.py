@@ -103,7 +103,9 @@ def principal_components(means: NDArray[np.float64]) -> PrincipalComponents:
     if n < 2:
         raise ValueError(f"PCA needs at least 2 gaits; got {n}")
     centred = array - array.mean(axis=0)
-    _, singular, vt = np.linalg.svd(centred, full_matrices=True)
+    # Full V^T (4 x 4) is needed even with fewer than four gaits; U is never used, and a full
+    # U would be N x N, so the full decomposition is asked for only when N < 4.
+    _, singular, vt = np.linalg.svd(centred, full_matrices=n < N_ITEMS)
     power = np.zeros(N_ITEMS)
     power[: singular.shape[0]] = singular**2
     total = float(power.sum())
