@@ -1,0 +1,312 @@
+"""Foot strikes, stride length and gait-cycle time (features 28 and 29 of METHOD.md section 3).
+
+Everything here works on a batch of equally long clips, ``frames`` of shape (N, T, 16, 3), so
+that many gaits cost a handful of numpy calls rather than a Python loop per frame or per gait.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import minimum_filter1d
+
+from service.core.gait.gait import JOINT_INDEX, Gait
+
+__all__ = [
+    "CYCLE_METHODS",
+    "GaitCycleEstimate",
+    "detect_foot_strikes",
+    "estimate_gait_cycle",
+    "heading_xz",
+    "stride_and_cycle_batch",
+    "stride_and_cycle_components",
+    "to_components",
+]
+
+_FEET: Final = (JOINT_INDEX["left_foot"], JOINT_INDEX["right_foot"])
+_HIPS: Final = (JOINT_INDEX["left_hip"], JOINT_INDEX["right_hip"])
+_ROOT: Final = JOINT_INDEX["root"]
+
+# A strike must be the lowest point of that foot within +-MIN_SEPARATION_S, so two strikes of
+# the same foot are at least this far apart (a human gait cycle is 0.8-1.6 s; running ~0.7 s).
+MIN_SEPARATION_S: Final = 0.4
+# Height band, as fractions of the foot's typical height above the local ground (the 95th
+# percentile of height minus the lowest height within +-GROUND_WINDOW_S): a strike lies in the
+# lowest quarter; the foot counts as swinging in the upper half.
+GROUND_WINDOW_S: Final = 1.0
+GROUND_BAND: Final = 0.25
+LIFT_BAND: Final = 0.5
+# A strike's foot speed is below this fraction of the foot's mean speed over the clip (a foot's
+# mean speed is the walking speed: it is still in stance and about twice as fast in swing).
+SLOW_FRACTION: Final = 0.5
+SETTLE_S: Final = 0.1
+# The foot-distance fallback needs the feet to alternate by at least this share of leg length.
+MIN_ALTERNATION: Final = 0.2
+# Below this root speed (m/s) a clip is treated as standing: stride 0 m, cycle 0 s.
+STANDING_SPEED: Final = 0.05
+GRAVITY: Final = 9.81
+
+CYCLE_METHODS: Final = ("strikes", "foot_distance", "speed", "standing")
+
+
+@dataclass(frozen=True)
+class GaitCycleEstimate:
+    """Stride length (m), cycle time (s) and how they were obtained (one of CYCLE_METHODS)."""
+
+    stride_length: float
+    cycle_time: float
+    method: str
+
+
+def to_components(frames: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Frames (N, T, 16, 3) rearranged joint- and component-major, (16, 3, N, T), C-contiguous.
+
+    In this layout every joint coordinate is one contiguous (N, T) block, so per-frame vector
+    arithmetic and reductions over joints are plain element-wise passes (several times faster
+    than working on the interleaved xyz triples). A 2-D transpose of the (N T, 48) view is the
+    cheapest way numpy offers to get there.
+    """
+    n_gaits, n_frames = frames.shape[:2]
+    flat = np.ascontiguousarray(frames.reshape(n_gaits * n_frames, -1).T)
+    return flat.reshape(frames.shape[2], frames.shape[3], n_gaits, n_frames)
+
+
+def heading_xz(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Unit horizontal forward direction per frame, as its x and z components.
+
+    Parameters
+    ----------
+    q : ndarray, shape (16, 3, N, T)
+        Frames in the component-major layout of ``to_components``.
+
+    Returns
+    -------
+    fx, fz : ndarray, shape (N, T)
+
+    Notes
+    -----
+    METHOD.md section 3, feature 1: forward = (left_hip - right_hip) x up, made horizontal and unit
+    length; with up = (0, 1, 0) and d = left_hip - right_hip this is (-d_z, 0, d_x) / |(d_x, d_z)|.
+    Where the hips coincide in plan view the shoulders stand in, and where those coincide too the
+    forward direction is +z, so the result is always a unit vector and never NaN.
+    """
+    dx = q[_HIPS[0], 0] - q[_HIPS[1], 0]
+    dz = q[_HIPS[0], 2] - q[_HIPS[1], 2]
+    norm = np.hypot(dx, dz)
+    bad = norm <= 1e-9
+    if bad.any():
+        ls, rs = JOINT_INDEX["left_shoulder"], JOINT_INDEX["right_shoulder"]
+        dx = np.where(bad, q[ls, 0] - q[rs, 0], dx)
+        dz = np.where(bad, q[ls, 2] - q[rs, 2], dz)
+        norm = np.hypot(dx, dz)
+        still_bad = norm <= 1e-9
+        dx = np.where(still_bad, 1.0, dx)
+        dz = np.where(still_bad, 0.0, dz)
+        norm = np.where(still_bad, 1.0, norm)
+    return -dz / norm, dx / norm
+
+
+def _strikes(
+    feet: NDArray[np.float64], fps: float
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    """Foot strikes of a batch as (foot index, gait index, frame index), sorted in that order.
+
+    ``feet`` has shape (2, 3, N, T): the coordinates of the left and right foot trajectories.
+    """
+    n_frames = feet.shape[-1]
+    height = feet[:, 1]
+    steps = np.diff(feet, axis=-1)
+    step_speed = np.sqrt(np.einsum("fc...,fc...->f...", steps, steps)) * fps
+    # Speed at a frame: the slower of the steps into and out of it, so the first frame of a stance
+    # (arrived at quickly, left at rest) counts as slow.
+    speed = np.empty_like(height)
+    speed[..., 0] = step_speed[..., 0]
+    speed[..., -1] = step_speed[..., -1]
+    np.minimum(step_speed[..., :-1], step_speed[..., 1:], out=speed[..., 1:-1])
+
+    # Height above the local ground (the foot's lowest point within +-GROUND_WINDOW_S), so a
+    # capture whose floor level drifts, or a walk up a slope, keeps every stance near 0; the
+    # band is a share of the 95th percentile (nearest rank) of that height.
+    ground_half = max(1, int(np.ceil(GROUND_WINDOW_S * fps)))
+    ground_size = min(2 * ground_half + 1, 2 * n_frames + 1)
+    lift = height - minimum_filter1d(height, size=ground_size, axis=-1, mode="nearest")
+    rank = int(np.ceil(0.95 * (n_frames - 1)))
+    span = np.partition(lift, rank, axis=-1)[..., rank, None]
+    near_ground = lift <= GROUND_BAND * span
+    mean_speed = step_speed.mean(axis=-1, keepdims=True)
+    # Slow: the foot comes to rest within +-SETTLE_S of the candidate (at heel contact the ankle
+    # is often still moving while it is already at its lowest).
+    settle = 2 * max(1, int(np.ceil(SETTLE_S * fps))) + 1
+    slow = minimum_filter1d(speed, size=min(settle, 2 * n_frames + 1), axis=-1, mode="nearest")
+    slow = slow <= SLOW_FRACTION * mean_speed
+    # Swinging: lifted well off the ground, or moving faster than average clear of it (a clip
+    # may begin with a foot already on its way down).
+    swinging = ((lift > LIFT_BAND * span) | ((speed > mean_speed) & ~near_ground)) & (span > 0.0)
+
+    half_window = max(1, int(np.ceil(MIN_SEPARATION_S * fps)))
+    size = min(2 * half_window + 1, 2 * n_frames + 1)
+    local_min = height <= minimum_filter1d(height, size=size, axis=-1, mode="nearest")
+    foot_i, gait_i, frame_i = np.nonzero(local_min & near_ground & slow)
+    if gait_i.size == 0:
+        return foot_i, gait_i, frame_i
+
+    # A strike needs a swing (a swinging frame) since the previous candidate of the same foot: this
+    # keeps one strike per stance and none while the subject stands still.
+    lifts = np.cumsum(swinging, axis=-1)[foot_i, gait_i, frame_i]
+    new_group = np.ones(gait_i.size, dtype=bool)
+    new_group[1:] = (gait_i[1:] != gait_i[:-1]) | (foot_i[1:] != foot_i[:-1])
+    lifts_before = np.where(new_group, 0, np.concatenate(([0], lifts[:-1])))
+    valid = lifts > lifts_before
+    return foot_i[valid], gait_i[valid], frame_i[valid]
+
+
+def stride_and_cycle_batch(
+    frames: NDArray[np.float64], fps: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
+    """Stride length and gait-cycle time of a batch of equally long clips.
+
+    Parameters
+    ----------
+    frames : ndarray, shape (N, T, 16, 3)
+        Joint positions in metres, y up.
+    fps : float
+        Capture rate shared by the batch.
+
+    Returns
+    -------
+    stride_length : ndarray, shape (N,)
+        Metres.
+    cycle_time : ndarray, shape (N,)
+        Seconds.
+    method : ndarray of int, shape (N,)
+        Index into ``CYCLE_METHODS`` of the rule that produced each value.
+
+    Notes
+    -----
+    METHOD.md section 3, features 28 and 29 (paper, Table 2: "stride length", "gait cycle time").
+
+    1. **strikes.** A strike of a foot is a frame where its height is the lowest within
+       +-0.4 s, its height above the local ground (the lowest point within +-1 s) is in the
+       lowest quarter of its typical value (95th percentile), its speed within +-0.1 s drops
+       to at most half the foot's mean speed, and the foot has swung since the previous
+       candidate (lifted into the upper half, or faster than its mean speed off the ground).
+       With strikes k_0 < k_1 < ... of one foot,
+       stride = mean_i |p_xz[k_{i+1}] - p_xz[k_i]| and cycle = mean_i (k_{i+1} - k_i) / fps,
+       pooled over the consecutive pairs of both feet.
+    2. **foot_distance** (no foot has two strikes, e.g. a clip shorter than a cycle). The
+       left-right foot distance along the heading, d(t) = (p_lfoot - p_rfoot) . forward, swings
+       between +step and -step once per cycle. When its maximum and minimum are both interior
+       (true extrema) and differ by at least 0.2 leg lengths: stride = max d - min d (the two
+       steps) and cycle = 2 |t_max - t_min| (the two extrema are half a cycle apart).
+    3. **speed.** Otherwise, from the root's mean horizontal speed v and the leg length h (mean
+       hip-foot distance), Alexander's relation for human walking (R. McN. Alexander, "The gaits
+       of bipedal and quadrupedal animals", Int. J. Robotics Research 3, 1984):
+       stride = 2.3 h (v^2 / (g h))^0.3, cycle = stride / v.
+    4. **standing.** If v < 0.05 m/s there is no gait cycle to measure: stride 0, cycle 0.
+
+    Every value is finite for every valid gait.
+    """
+    q = to_components(frames)
+    return stride_and_cycle_components(q, fps)
+
+
+def stride_and_cycle_components(
+    q: NDArray[np.float64],
+    fps: float,
+    forward: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
+    """``stride_and_cycle_batch`` on frames already in the layout of ``to_components``.
+
+    ``forward`` is the per-frame heading from ``heading_xz(q)``, if already computed.
+    """
+    n_gaits, n_frames = q.shape[2:]
+    feet = q[list(_FEET)]  # (2, 3, N, T)
+    foot_i, gait_i, frame_i = _strikes(feet, fps)
+
+    stride: NDArray[np.float64] = np.zeros(n_gaits)
+    cycle: NDArray[np.float64] = np.zeros(n_gaits)
+    pairs: NDArray[np.float64] = np.zeros(n_gaits)
+    if gait_i.size > 1:
+        same = (gait_i[1:] == gait_i[:-1]) & (foot_i[1:] == foot_i[:-1])
+        owner = gait_i[1:][same]
+        px = feet[foot_i, 0, gait_i, frame_i]
+        pz = feet[foot_i, 2, gait_i, frame_i]
+        dist = np.hypot(np.diff(px), np.diff(pz))[same]
+        dt = np.diff(frame_i)[same] / fps
+        pairs = np.bincount(owner, minlength=n_gaits).astype(np.float64)
+        stride = np.bincount(owner, weights=dist, minlength=n_gaits).astype(np.float64)
+        cycle = np.bincount(owner, weights=dt, minlength=n_gaits).astype(np.float64)
+    has_pairs = pairs > 0
+    stride = np.divide(stride, pairs, out=np.zeros(n_gaits), where=has_pairs)
+    cycle = np.divide(cycle, pairs, out=np.zeros(n_gaits), where=has_pairs)
+    method = np.zeros(n_gaits, dtype=np.intp)
+    if has_pairs.all():
+        return stride, cycle, method
+
+    # Fallbacks, for the gaits without a pair of strikes.
+    todo = ~has_pairs
+    sub = q[:, :, todo]
+    fx, fz = forward if forward is not None else heading_xz(q)
+    fx, fz = fx[todo], fz[todo]
+    d = (sub[_FEET[0], 0] - sub[_FEET[1], 0]) * fx + (sub[_FEET[0], 2] - sub[_FEET[1], 2]) * fz
+    i_max = np.argmax(d, axis=-1)
+    i_min = np.argmin(d, axis=-1)
+    rows = np.arange(d.shape[0])
+    swing = d[rows, i_max] - d[rows, i_min]
+    legs = sub[list(_HIPS)] - sub[list(_FEET)]
+    leg_length = np.sqrt(np.einsum("fc...,fc...->f...", legs, legs)).mean(axis=(0, 2))
+    interior = (i_max > 0) & (i_max < n_frames - 1) & (i_min > 0) & (i_min < n_frames - 1)
+    by_distance = interior & (swing >= MIN_ALTERNATION * leg_length) & (i_max != i_min)
+
+    root_dx = np.diff(sub[_ROOT, 0], axis=-1)
+    root_dz = np.diff(sub[_ROOT, 2], axis=-1)
+    v = np.hypot(root_dx, root_dz).mean(axis=-1) * fps
+    walking = v >= STANDING_SPEED
+    safe_v = np.where(walking, v, 1.0)
+    safe_h = np.maximum(leg_length, 1e-9)
+    alexander = 2.3 * safe_h * (safe_v**2 / (GRAVITY * safe_h)) ** 0.3
+    speed_stride = np.where(walking, alexander, 0.0)
+    speed_cycle = np.where(walking, alexander / safe_v, 0.0)
+
+    stride[todo] = np.where(by_distance, swing, speed_stride)
+    cycle[todo] = np.where(by_distance, 2.0 * np.abs(i_max - i_min) / fps, speed_cycle)
+    method[todo] = np.where(
+        by_distance,
+        CYCLE_METHODS.index("foot_distance"),
+        np.where(walking, CYCLE_METHODS.index("speed"), CYCLE_METHODS.index("standing")),
+    )
+    return stride, cycle, method
+
+
+def detect_foot_strikes(gait: Gait) -> dict[str, NDArray[np.intp]]:
+    """Frame indices of the foot strikes of each foot.
+
+    Parameters
+    ----------
+    gait : Gait
+
+    Returns
+    -------
+    dict
+        ``{"left": frames, "right": frames}``, each an increasing int array (possibly empty).
+
+    Notes
+    -----
+    The rule is step 1 of ``stride_and_cycle_batch`` (METHOD.md section 3: a strike is a frame
+    where the foot's height reaches a local minimum while its speed is low).
+    """
+    feet = to_components(gait.frames[None])[list(_FEET)]
+    foot_i, _, frame_i = _strikes(feet, gait.fps)
+    return {"left": frame_i[foot_i == 0], "right": frame_i[foot_i == 1]}
+
+
+def estimate_gait_cycle(gait: Gait) -> GaitCycleEstimate:
+    """Stride length and cycle time of one gait, with the rule that produced them.
+
+    See ``stride_and_cycle_batch`` for the rules (METHOD.md section 3, features 28 and 29).
+    """
+    stride, cycle, method = stride_and_cycle_batch(gait.frames[None], gait.fps)
+    return GaitCycleEstimate(float(stride[0]), float(cycle[0]), CYCLE_METHODS[int(method[0])])
