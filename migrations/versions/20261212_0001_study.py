@@ -59,7 +59,6 @@ def upgrade() -> None:
     sa.Column('id', sa.Integer(), nullable=False),
     sa.Column('study_id', sa.Integer(), nullable=False),
     sa.Column('dataset_id', sa.Integer(), nullable=False),
-    sa.Column('token_hash', sa.String(length=64), nullable=False),
     sa.Column('platform', sa.String(length=16), nullable=False),
     sa.Column('worker_id', sa.String(length=200), nullable=False),
     sa.Column('assignment_id', sa.String(length=200), nullable=True),
@@ -79,12 +78,23 @@ def upgrade() -> None:
     sa.ForeignKeyConstraint(['dataset_id'], ['dataset.id'], name=op.f('fk_participant_dataset_id_dataset'), ondelete='NO ACTION'),
     sa.ForeignKeyConstraint(['study_id'], ['study.id'], name=op.f('fk_participant_study_id_study'), ondelete='CASCADE'),
     sa.PrimaryKeyConstraint('id', name=op.f('pk_participant')),
-    sa.UniqueConstraint('study_id', 'platform', 'worker_id', name=op.f('uq_participant_study_id_platform_worker_id')),
-    sa.UniqueConstraint('token_hash', name=op.f('uq_participant_token_hash'))
+    sa.UniqueConstraint('study_id', 'platform', 'worker_id', name=op.f('uq_participant_study_id_platform_worker_id'))
     )
     with op.batch_alter_table('participant', schema=None) as batch_op:
         batch_op.create_index(batch_op.f('ix_participant_dataset_id'), ['dataset_id'], unique=False)
         batch_op.create_index('ix_participant_study_id_status_last_active_at', ['study_id', 'status', 'last_active_at'], unique=False)
+
+    op.create_table('session_token',
+    sa.Column('id', sa.Integer(), nullable=False),
+    sa.Column('participant_id', sa.Integer(), nullable=False),
+    sa.Column('token_hash', sa.String(length=64), nullable=False),
+    sa.Column('created_at', sa.DateTime(timezone=True), nullable=False),
+    sa.ForeignKeyConstraint(['participant_id'], ['participant.id'], name=op.f('fk_session_token_participant_id_participant'), ondelete='CASCADE'),
+    sa.PrimaryKeyConstraint('id', name=op.f('pk_session_token')),
+    sa.UniqueConstraint('token_hash', name=op.f('uq_session_token_token_hash'))
+    )
+    with op.batch_alter_table('session_token', schema=None) as batch_op:
+        batch_op.create_index(batch_op.f('ix_session_token_participant_id'), ['participant_id'], unique=False)
 
     op.create_table('stimulus',
     sa.Column('id', sa.Integer(), nullable=False),
@@ -164,6 +174,10 @@ def downgrade() -> None:
         batch_op.drop_index(batch_op.f('ix_stimulus_dataset_id'))
 
     op.drop_table('stimulus')
+    with op.batch_alter_table('session_token', schema=None) as batch_op:
+        batch_op.drop_index(batch_op.f('ix_session_token_participant_id'))
+
+    op.drop_table('session_token')
     with op.batch_alter_table('participant', schema=None) as batch_op:
         batch_op.drop_index('ix_participant_study_id_status_last_active_at')
         batch_op.drop_index(batch_op.f('ix_participant_dataset_id'))

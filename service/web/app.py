@@ -50,12 +50,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 def _include_routers(app: FastAPI, settings: Settings) -> None:
     # Imported here so importing service.web.app builds nothing and pulls no route module.
-    from service.web.routes import health
+    from service.web.routes import health, participant_api, stimuli
 
     app.include_router(health.router)
+    # Answers are tiny: a small limit here (413 beyond it) keeps the hot path cheap to abuse.
+    app.include_router(
+        participant_api.router, max_body_size=settings.max_participant_body_bytes
+    )
+    app.include_router(stimuli.router)
     # ---- ROUTER LIST: one line per router (engineers D, G, H add theirs here) ----
     from service.web.routes import admin  # H: login, landing, exports (guarded inside)
     app.include_router(admin.router)
     from service.web.routes import pages  # D: participant pages /s/{slug} and /static
     app.include_router(pages.router)
+    from service.web.routes import classify  # G: /classify, /api/v1/classify, echo-size floor
+    app.include_router(classify.router)
     # ---- END ROUTER LIST ----

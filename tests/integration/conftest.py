@@ -148,3 +148,60 @@ def client(app: Any) -> Iterator[Any]:
 
     with TestClient(app) as test_client:
         yield test_client
+
+
+def create_test_study(
+    factory: sessionmaker[Session],
+    slug: str,
+    *,
+    datasets: tuple[tuple[str, int, int], ...] = (("A", 6, 3),),
+    attention_checks: int = 1,
+    status: str = "open",
+    abandon_after_s: int = 1800,
+    n_frames: int = 40,
+    prolific_completion_url: str | None = None,
+) -> str:
+    """Create study ``slug`` with synthetic gaits: ``datasets`` are (name, n_gaits, subset).
+
+    Commits through ``factory`` (a real or the transactional sessionmaker) and returns the slug.
+    """
+    import numpy as np
+
+    from service.core.gait.synth import random_walker_params, synthesize_walk
+    from service.core.study.design import default_attention_check
+    from service.db.engine import session_scope
+    from service.studies.setup import DatasetSpec, add_gaits, create_study
+
+    rng = np.random.default_rng(abs(hash(slug)) % 2**32)
+    with session_scope(factory) as session:
+        create_study(
+            session,
+            slug=slug,
+            title=f"Study {slug}",
+            datasets=[DatasetSpec(name, subset) for name, _n, subset in datasets],
+            attention_checks=[default_attention_check()] * attention_checks,
+            status=status,
+            abandon_after_s=abandon_after_s,
+            completion_code=f"CODE-{slug}",
+            prolific_completion_url=prolific_completion_url,
+        )
+        for name, n_gaits, subset in datasets:
+            gaits = [
+                (
+                    f"{name}_{i:03d}",
+                    synthesize_walk(random_walker_params(rng), n_frames=n_frames, fps=30.0),
+                )
+                for i in range(n_gaits)
+            ]
+            add_gaits(session, slug, name, gaits, subset_size=subset)
+    return slug
+
+
+@pytest.fixture
+def study_factory(unique_slug: Callable[[str], str]) -> Callable[..., str]:
+    """``study_factory(sessionmaker, prefix="s", **create_test_study options)`` -> a new slug."""
+
+    def make(factory: sessionmaker[Session], prefix: str = "study", **options: Any) -> str:
+        return create_test_study(factory, unique_slug(prefix), **options)
+
+    return make

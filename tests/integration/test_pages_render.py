@@ -209,7 +209,6 @@ def test_a_worker_who_completed_gets_a_clear_page(
             Participant(
                 study_id=seeded.study_id,
                 dataset_id=seeded.dataset_id,
-                token_hash=f"{seeded.slug:0<64}"[:64],
                 platform="prolific",
                 worker_id="P-DONE",
                 status="completed",
@@ -243,7 +242,6 @@ def test_completed_page_tells_completed_from_closed_for_a_known_worker(
             Participant(
                 study_id=open_study.study_id,
                 dataset_id=open_study.dataset_id,
-                token_hash=f"{open_study.slug:1<64}"[:64],
                 platform="direct",
                 worker_id="direct-abc",
                 status="completed",

@@ -42,6 +42,7 @@ __all__ = [
     "Dataset",
     "Participant",
     "ParticipantStatus",
+    "SessionToken",
     "Stimulus",
     "Study",
     "StudyStatus",
@@ -157,8 +158,6 @@ class Participant(Base):
     dataset_id: Mapped[int] = mapped_column(
         ForeignKey("dataset.id", ondelete="NO ACTION"), index=True
     )
-    # SHA-256 hex of the session token; the token itself is never stored.
-    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
     platform: Mapped[str] = mapped_column(String(16))
     worker_id: Mapped[str] = mapped_column(String(200))
     assignment_id: Mapped[str | None] = mapped_column(String(200), default=None)
@@ -177,6 +176,23 @@ class Participant(Base):
     trials: Mapped[list[Trial]] = relationship(
         back_populates="participant", lazy="raise", order_by="Trial.position"
     )
+
+
+class SessionToken(Base):
+    """A bearer token of a participant's session, kept only as its SHA-256 hex digest.
+
+    A worker who signs up again while in progress gets a new token; earlier ones keep working
+    (another tab or device of the same worker), so a resume never strands a page.
+    """
+
+    __tablename__ = "session_token"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    participant_id: Mapped[int] = mapped_column(
+        ForeignKey("participant.id", ondelete="CASCADE"), index=True
+    )
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(UtcDateTime, default=utcnow)
 
 
 class Trial(Base):

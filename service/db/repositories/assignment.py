@@ -1,0 +1,134 @@
+"""Allocation under a per-study lock, and the release of abandoned sessions.
+
+Serialisation: every allocation (and every release) for a study runs while holding that study's
+lock, so no two participants are allocated from a stale count:
+
+* PostgreSQL: ``SELECT ... FROM study WHERE slug = ... FOR UPDATE`` (see
+  :func:`service.db.repositories.study.require_study`); concurrent sign-ups from any number of
+  processes queue on the row, and each reads the counters after the previous one committed
+  (READ COMMITTED takes a fresh snapshot per statement).
+* SQLite: the unit of work begins with ``BEGIN IMMEDIATE`` (``service.db.engine.begin_write``),
+  the database-wide write lock, which also serialises across processes.
+
+Counters: ``stimulus.n_allocated`` is changed only with relative ``UPDATE ... SET n = n + d``
+statements here, so reading the state of a study costs one query over its gaits.
+"""
+
+from __future__ import annotations
+
+import random
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from datetime import datetime, timedelta
+
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session
+
+from service.core.study.assignment import DatasetState
+from service.db.models.study import (
+    Dataset,
+    Participant,
+    ParticipantStatus,
+    Stimulus,
+    Study,
+    Trial,
+    TrialKind,
+)
+from service.db.repositories.study import stimulus_counts
+
+__all__ = [
+    "adjust_counts",
+    "dataset_states",
+    "rated_stimulus_ids",
+    "release_abandoned",
+    "release_participant",
+    "seeded_rng",
+    "stale_participant_ids",
+]
+
+
+def dataset_states(session: Session, study_id: int) -> list[DatasetState]:
+    """The assignment policy's view of a study: each dataset's subset size and gait counts."""
+    datasets = session.execute(
+        select(Dataset.id, Dataset.subset_size).where(Dataset.study_id == study_id)
+        .order_by(Dataset.id)
+    ).all()
+    counts: dict[int, dict[int, int]] = {int(d): {} for d, _ in datasets}
+    for dataset_id, stimulus_id, n in stimulus_counts(session, study_id):
+        counts[dataset_id][stimulus_id] = n
+    return [DatasetState(int(d), int(k), counts[int(d)]) for d, k in datasets]
+
+
+def adjust_counts(session: Session, stimulus_ids: Iterable[int], delta: int) -> None:
+    """Add ``delta`` to ``n_allocated`` of each stimulus (once per occurrence in the list)."""
+    by_times = Counter(stimulus_ids)
+    groups: dict[int, list[int]] = {}
+    for stimulus_id, times in by_times.items():
+        groups.setdefault(times, []).append(stimulus_id)
+    for times, ids in groups.items():
+        session.execute(
+            update(Stimulus)
+            .where(Stimulus.id.in_(sorted(ids)))
+            .values(n_allocated=Stimulus.n_allocated + delta * times)
+            .execution_options(synchronize_session=False)
+        )
+
+
+def rated_stimulus_ids(session: Session, participant_ids: Sequence[int]) -> list[int]:
+    """The gaits held by these participants' rating trials (what their allocation counted)."""
+    if not participant_ids:
+        return []
+    return [
+        int(s)
+        for s in session.scalars(
+            select(Trial.stimulus_id).where(
+                Trial.participant_id.in_(participant_ids),
+                Trial.kind == TrialKind.RATING.value,
+            )
+        )
+    ]
+
+
+def stale_participant_ids(session: Session, study: Study, now: datetime) -> list[int]:
+    """In-progress sessions of ``study`` whose last activity is older than its timeout."""
+    cutoff = now - timedelta(seconds=study.abandon_after_s)
+    return [
+        int(p)
+        for p in session.scalars(
+            select(Participant.id).where(
+                Participant.study_id == study.id,
+                Participant.status == ParticipantStatus.IN_PROGRESS.value,
+                Participant.last_active_at < cutoff,
+            )
+        )
+    ]
+
+
+def release_participant(session: Session, participant_ids: Sequence[int], now: datetime) -> None:
+    """Mark sessions abandoned and give their gaits back (counts -1 each)."""
+    if not participant_ids:
+        return
+    adjust_counts(session, rated_stimulus_ids(session, participant_ids), -1)
+    session.execute(
+        update(Participant)
+        .where(Participant.id.in_(participant_ids))
+        .values(status=ParticipantStatus.ABANDONED.value, abandoned_at=now)
+        .execution_options(synchronize_session="fetch")
+    )
+
+
+def release_abandoned(session: Session, study: Study, now: datetime) -> int:
+    """Release every stale session of ``study``; the caller holds the study's lock.
+
+    Returns how many sessions were released.
+    """
+    stale = stale_participant_ids(session, study, now)
+    release_participant(session, stale, now)
+    return len(stale)
+
+
+def seeded_rng(seed: int | None) -> random.Random:
+    """The tie-breaking generator: seeded for tests and reproducible runs, else from the OS."""
+    if seed is None:
+        return random.Random(random.SystemRandom().getrandbits(64))
+    return random.Random(seed)

@@ -1,0 +1,113 @@
+"""Participants, their trials and their answers."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from service.db.models.study import Answer, Participant, SessionToken, Stimulus, Trial
+
+__all__ = [
+    "add_token",
+    "add_trials",
+    "find_participant",
+    "find_participant_by_token_hash",
+    "get_trial",
+    "insert_answer",
+    "participant_trials",
+    "stimulus_ids_for",
+    "touch",
+]
+
+
+def find_participant(
+    session: Session, study_id: int, platform: str, worker_id: str
+) -> Participant | None:
+    return session.scalars(
+        select(Participant).where(
+            Participant.study_id == study_id,
+            Participant.platform == platform,
+            Participant.worker_id == worker_id,
+        )
+    ).one_or_none()
+
+
+def find_participant_by_token_hash(session: Session, token_hash: str) -> Participant | None:
+    return session.scalars(
+        select(Participant)
+        .join(SessionToken, SessionToken.participant_id == Participant.id)
+        .where(SessionToken.token_hash == token_hash)
+    ).one_or_none()
+
+
+def add_token(session: Session, participant: Participant, token_hash: str) -> None:
+    session.add(SessionToken(participant_id=participant.id, token_hash=token_hash))
+    session.flush()
+
+
+def add_trials(
+    session: Session, participant: Participant, trials: Sequence[dict[str, Any]]
+) -> list[Trial]:
+    rows = [Trial(participant_id=participant.id, position=i, **t) for i, t in enumerate(trials)]
+    session.add_all(rows)
+    session.flush()
+    return rows
+
+
+def participant_trials(
+    session: Session, participant_id: int
+) -> list[tuple[Trial, Answer | None]]:
+    """The participant's trials in order, each with its answer (or None)."""
+    rows = session.execute(
+        select(Trial, Answer)
+        .outerjoin(Answer, Answer.trial_id == Trial.id)
+        .where(Trial.participant_id == participant_id)
+        .order_by(Trial.position)
+    ).all()
+    return [(trial, answer) for trial, answer in rows]
+
+
+def get_trial(
+    session: Session, participant_id: int, trial_id: int
+) -> tuple[Trial, Answer | None] | None:
+    row = session.execute(
+        select(Trial, Answer)
+        .outerjoin(Answer, Answer.trial_id == Trial.id)
+        .where(Trial.id == trial_id, Trial.participant_id == participant_id)
+    ).one_or_none()
+    return None if row is None else (row[0], row[1])
+
+
+def insert_answer(session: Session, answer: Answer) -> Answer | None:
+    """Insert ``answer``; None when the trial already has one (a concurrent duplicate).
+
+    The insert runs in a savepoint so a unique-constraint race leaves the unit of work usable.
+    """
+    try:
+        with session.begin_nested():
+            session.add(answer)
+            session.flush()
+    except IntegrityError:
+        return None
+    return answer
+
+
+def stimulus_ids_for(session: Session, participant_id: int) -> list[int]:
+    return [
+        int(s)
+        for s in session.scalars(
+            select(Stimulus.id)
+            .join(Trial, Trial.stimulus_id == Stimulus.id)
+            .where(Trial.participant_id == participant_id)
+            .order_by(Trial.position)
+        )
+    ]
+
+
+def touch(participant: Participant, now: datetime) -> None:
+    participant.last_active_at = now
