@@ -1,8 +1,24 @@
 """The dominance classifier (METHOD.md section 4) and its evaluation protocol."""
 
+from service.core.classifier.cross_dataset import (
+    CrossDatasetRow,
+    CrossDatasetTable,
+    LevelScore,
+    TableLayout,
+    cross_dataset_table,
+    paper_layout,
+)
 from service.core.classifier.estimator import DominanceClassifier, DominanceRegressor
 from service.core.classifier.labels import LEVEL3_OF_LEVEL5, LEVELS3, LEVELS5, to_level3
 from service.core.classifier.protocol import CVPlan, CVResult, plan_splits, repeated_cv
+from service.core.classifier.serialization import (
+    LoadedModel,
+    ModelFormatError,
+    ModelHeader,
+    from_bytes,
+    read_header,
+    to_bytes,
+)
 
 __all__ = [
     "LEVEL3_OF_LEVEL5",
@@ -10,9 +26,21 @@ __all__ = [
     "LEVELS5",
     "CVPlan",
     "CVResult",
+    "CrossDatasetRow",
+    "CrossDatasetTable",
     "DominanceClassifier",
     "DominanceRegressor",
+    "LevelScore",
+    "LoadedModel",
+    "ModelFormatError",
+    "ModelHeader",
+    "TableLayout",
+    "cross_dataset_table",
+    "from_bytes",
+    "paper_layout",
     "plan_splits",
+    "read_header",
     "repeated_cv",
+    "to_bytes",
     "to_level3",
 ]

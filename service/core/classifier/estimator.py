@@ -132,7 +132,7 @@ class DominanceClassifier(ClassifierMixin, BaseEstimator):
         classes, counts = np.unique(target, return_counts=True)
         if classes.size < 2:
             raise ValueError(
-                f"y has one class only ({classes[0]!r}, {counts[0]} gaits); "
+                f"y has one class only ({classes.tolist()[0]!r}, {counts[0]} gaits); "
                 "the classifier needs at least two classes"
             )
         if isinstance(self.calibration_folds, bool) or not isinstance(
