@@ -1,0 +1,325 @@
+"""A simulated crowd that takes a study through the real HTTP participant API.
+
+Each simulated participant does what the built-in study page does (INTERFACES.md, participant
+API): ``POST /api/v1/studies/{slug}/sessions``, then for every trial it fetches the trial's
+``stimulus_url``, watches it and ``POST``s its answer to
+``/api/v1/sessions/{token}/trials/{trial_id}/response``, and finally ``POST``s
+``/api/v1/sessions/{token}/complete``. How it answers is ``service.simulation.answer_model``.
+At most ``concurrency`` participants are in flight at once (a closed loop, no think time), over
+``httpx.AsyncClient``. Only loopback servers are accepted: this is a test and benchmark tool,
+never a way to send traffic elsewhere.
+
+An answer counts as *acknowledged* when the server answered 201 (stored) or 200 (the identical
+answer was already stored, after a retry). Transport errors and 502/503/504 are retried a few
+times, as the study page retries until the server confirms; anything else unexpected is a failure,
+counted by request kind and status.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import ipaddress
+import re
+import secrets
+import time
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+from urllib.parse import urljoin, urlsplit
+
+import httpx
+import numpy as np
+import orjson
+
+from service.core.gait import Gait
+from service.core.gait.features import compute_features
+from service.simulation.answer_model import (
+    CrowdModel,
+    FeatureScale,
+    attention_answers,
+    latent_dominance,
+    likert_answers,
+    participant_bias,
+    reference_scale,
+    watched_ms,
+)
+
+__all__ = [
+    "REQUEST_KINDS",
+    "CrowdConfig",
+    "CrowdReport",
+    "check_loopback_url",
+    "expected_from_instruction",
+    "run_crowd",
+]
+
+REQUEST_KINDS = ("session", "stimulus", "answer", "complete")
+RETRY_STATUSES = frozenset({502, 503, 504})
+MAX_ATTEMPTS = 4
+
+
+def check_loopback_url(url: str) -> str:
+    """``url`` without a trailing slash if its host is loopback; ``ValueError`` otherwise."""
+    parts = urlsplit(url)
+    if parts.scheme not in ("http", "https") or not parts.hostname:
+        raise ValueError(f"--url {url!r} is not an http(s) URL with a host, e.g. http://127.0.0.1:8000")
+    host = parts.hostname
+    loopback = host == "localhost"
+    if not loopback:
+        try:
+            loopback = ipaddress.ip_address(host).is_loopback
+        except ValueError:
+            loopback = False
+    if not loopback:
+        raise ValueError(
+            f"--url host {host!r} is not a loopback address; the simulator only drives local "
+            "servers (127.0.0.0/8, ::1 or localhost)"
+        )
+    return url.rstrip("/")
+
+
+_QUOTED = re.compile(r"['\"‘“]([^'\"’”]+)['\"’”]")
+
+
+def expected_from_instruction(
+    instruction: str, items: Sequence[Mapping[str, Any]]
+) -> dict[str, int] | None:
+    """Read an attention check as a person would: the quoted scale label it asks for.
+
+    "choose 'Agree' for every item" with the default anchors gives 4 for every item. None when
+    no quoted text is one of the items' anchors (or a number on their scale).
+    """
+    quoted = [q.strip().lower() for q in _QUOTED.findall(instruction)]
+    if not quoted:
+        return None
+    expected: dict[str, int] = {}
+    for item in items:
+        name, lo, hi = str(item["name"]), int(item.get("lo", 1)), int(item.get("hi", 5))
+        anchors = [str(a).strip().lower() for a in item.get("anchors") or ()]
+        for q in quoted:
+            if q in anchors:
+                expected[name] = lo + anchors.index(q)
+                break
+            if q.isdigit() and lo <= int(q) <= hi:
+                expected[name] = int(q)
+                break
+        else:
+            return None
+    return expected
+
+
+@dataclass(frozen=True)
+class CrowdConfig:
+    """One simulated crowd. ``urls`` are servers of one study; participants alternate among them."""
+
+    urls: tuple[str, ...]
+    study: str
+    participants: int
+    concurrency: int = 8
+    seed: int = 0
+    model: CrowdModel = field(default_factory=CrowdModel)
+    platform: str = "prolific"
+    timeout_s: float = 60.0
+    # "participant": every participant downloads the clips it is shown, as each browser does;
+    # "once": one download per clip for the whole crowd (a shared cache).
+    stimulus_fetch: str = "participant"
+    run_id: str = field(default_factory=lambda: secrets.token_hex(4))
+
+    def __post_init__(self) -> None:
+        if not self.urls:
+            raise ValueError("at least one server URL is required")
+        object.__setattr__(self, "urls", tuple(check_loopback_url(u) for u in self.urls))
+        if self.participants < 1:
+            raise ValueError(f"--participants is {self.participants}; expected at least 1")
+        if not 1 <= self.concurrency <= 1024:
+            raise ValueError(f"--concurrency is {self.concurrency}; expected 1..1024")
+        if self.stimulus_fetch not in ("participant", "once"):
+            raise ValueError(
+                f"stimulus_fetch is {self.stimulus_fetch!r}; allowed: 'participant', 'once'"
+            )
+
+
+@dataclass
+class CrowdReport:
+    """What happened, for the summary and the benchmark."""
+
+    participants: int = 0
+    sessions_started: int = 0
+    sessions_completed: int = 0
+    answers_sent: int = 0
+    answers_acknowledged: int = 0
+    attention_checks: int = 0
+    seconds: float = 0.0
+    failures: Counter[str] = field(default_factory=Counter)
+    latencies: dict[str, list[float]] = field(
+        default_factory=lambda: {kind: [] for kind in REQUEST_KINDS}
+    )
+    completion_codes: Counter[str] = field(default_factory=Counter)
+    # (worker_id, trial_id) -> ratings acknowledged by the server, for exactly-once checks.
+    acknowledged: dict[tuple[str, int], dict[str, int]] = field(default_factory=dict)
+
+    @property
+    def failed(self) -> int:
+        return sum(self.failures.values())
+
+    def percentile_ms(self, kind: str, q: float) -> float | None:
+        values = self.latencies.get(kind) or []
+        return float(np.percentile(np.array(values) * 1000.0, q)) if values else None
+
+    def summary(self) -> dict[str, Any]:
+        seconds = self.seconds or float("nan")
+        return {
+            "participants": self.participants,
+            "sessions_started": self.sessions_started,
+            "sessions_completed": self.sessions_completed,
+            "answers_sent": self.answers_sent,
+            "answers_acknowledged": self.answers_acknowledged,
+            "attention_checks": self.attention_checks,
+            "failures": dict(sorted(self.failures.items())),
+            "seconds": round(self.seconds, 3),
+            "sessions_per_s": round(self.sessions_completed / seconds, 2),
+            "answers_per_s": round(self.answers_acknowledged / seconds, 2),
+            "latency_ms": {
+                kind: {
+                    "n": len(self.latencies[kind]),
+                    "p50": _round(self.percentile_ms(kind, 50)),
+                    "p99": _round(self.percentile_ms(kind, 99)),
+                }
+                for kind in REQUEST_KINDS
+            },
+        }
+
+
+def _round(value: float | None) -> float | None:
+    return None if value is None else round(value, 2)
+
+
+class _UnexpectedStatus(Exception):
+    def __init__(self, kind: str, status: int | str) -> None:
+        super().__init__(f"{kind}: {status}")
+        self.key = f"{kind}:{status}"
+
+
+class _Crowd:
+    def __init__(self, config: CrowdConfig, scale: FeatureScale) -> None:
+        self.config = config
+        self.scale = scale
+        self.report = CrowdReport(participants=config.participants)
+        self.dominance: dict[str, float] = {}
+        self.durations: dict[str, tuple[int, float]] = {}
+
+    async def request(
+        self, client: httpx.AsyncClient, kind: str, method: str, url: str, *,
+        json: Any = None, expect: tuple[int, ...],
+    ) -> httpx.Response:
+        body = None if json is None else orjson.dumps(json)
+        headers = {"content-type": "application/json"} if body is not None else None
+        for attempt in range(MAX_ATTEMPTS):
+            started = time.perf_counter()
+            try:
+                response = await client.request(method, url, content=body, headers=headers)
+            except httpx.TransportError as exc:
+                if attempt + 1 == MAX_ATTEMPTS:
+                    raise _UnexpectedStatus(kind, type(exc).__name__) from exc
+                await asyncio.sleep(0.1 * 2**attempt)
+                continue
+            self.report.latencies[kind].append(time.perf_counter() - started)
+            if response.status_code in expect:
+                return response
+            if response.status_code in RETRY_STATUSES and attempt + 1 < MAX_ATTEMPTS:
+                await asyncio.sleep(0.1 * 2**attempt)
+                continue
+            raise _UnexpectedStatus(kind, response.status_code)
+        raise _UnexpectedStatus(kind, "exhausted")  # not reached: the loop returns or raises
+
+    async def stimulus(self, client: httpx.AsyncClient, url: str) -> tuple[float, int, float]:
+        """(latent dominance, frames, fps) of the clip at ``url``, downloading as configured."""
+        if self.config.stimulus_fetch == "participant" or url not in self.dominance:
+            response = await self.request(client, "stimulus", "GET", url, expect=(200,))
+            # No await between this check and the store: one participant computes each clip.
+            if url not in self.dominance:
+                payload = orjson.loads(response.content)
+                frames = payload.get("frames", payload.get("joints"))
+                gait = Gait(frames=np.asarray(frames, dtype=np.float64), fps=float(payload["fps"]))
+                self.dominance[url] = latent_dominance(compute_features(gait), self.scale)
+                self.durations[url] = (gait.frames.shape[0], gait.fps)
+        n, fps = self.durations[url]
+        return self.dominance[url], n, fps
+
+    async def participant(self, client: httpx.AsyncClient, index: int) -> None:
+        config = self.config
+        rng = np.random.default_rng([config.seed, index])
+        base = config.urls[index % len(config.urls)]
+        worker = f"sim-{config.run_id}-{index}"
+        sign_up: dict[str, Any] = {"platform": config.platform, "worker_id": worker}
+        if config.platform == "prolific":
+            sign_up |= {"study_id": f"sim-{config.run_id}", "session_id": f"{worker}-s"}
+        response = await self.request(
+            client, "session", "POST", f"{base}/api/v1/studies/{config.study}/sessions",
+            json=sign_up, expect=(201,),
+        )
+        self.report.sessions_started += 1
+        session = response.json()
+        token = session["token"]
+        bias = participant_bias(rng, config.model)
+        for trial in session["trials"]:
+            items = trial.get("items") or []
+            names = [str(item["name"]) for item in items]
+            clip = urljoin(base + "/", str(trial["stimulus_url"]))
+            d, n_frames, fps = await self.stimulus(client, clip)
+            instruction = trial.get("instruction")
+            expected = expected_from_instruction(instruction, items) if instruction else None
+            if expected is not None:
+                self.report.attention_checks += 1
+                ratings = attention_answers(expected, rng, config.model)
+            else:
+                ratings = likert_answers(d, bias, names, rng, config.model)
+            answer = {"ratings": ratings, "watched_ms": watched_ms(n_frames, fps, rng)}
+            self.report.answers_sent += 1
+            await self.request(
+                client, "answer", "POST",
+                f"{base}/api/v1/sessions/{token}/trials/{trial['id']}/response",
+                json=answer, expect=(200, 201),
+            )
+            self.report.answers_acknowledged += 1
+            self.report.acknowledged[(worker, int(trial["id"]))] = ratings
+        done = await self.request(
+            client, "complete", "POST", f"{base}/api/v1/sessions/{token}/complete",
+            json={}, expect=(200,),
+        )
+        self.report.sessions_completed += 1
+        self.report.completion_codes[str(done.json().get("completion_code"))] += 1
+
+    async def run(self) -> CrowdReport:
+        config = self.config
+        limits = httpx.Limits(max_connections=config.concurrency * 2,
+                              max_keepalive_connections=config.concurrency * 2)
+        queue: asyncio.Queue[int] = asyncio.Queue()
+        for index in range(config.participants):
+            queue.put_nowait(index)
+
+        async def worker(client: httpx.AsyncClient) -> None:
+            while True:
+                try:
+                    index = queue.get_nowait()
+                except asyncio.QueueEmpty:
+                    return
+                try:
+                    await self.participant(client, index)
+                except _UnexpectedStatus as exc:
+                    self.report.failures[exc.key] += 1
+                except (KeyError, TypeError, ValueError, orjson.JSONDecodeError) as exc:
+                    self.report.failures[f"malformed:{type(exc).__name__}"] += 1
+
+        started = time.perf_counter()
+        async with httpx.AsyncClient(timeout=config.timeout_s, limits=limits) as client:
+            workers = [worker(client) for _ in range(min(config.concurrency, config.participants))]
+            await asyncio.gather(*workers)
+        self.report.seconds = time.perf_counter() - started
+        return self.report
+
+
+async def run_crowd(config: CrowdConfig, *, scale: FeatureScale | None = None) -> CrowdReport:
+    """Run the crowd of ``config`` to the end and report; never raises for server errors."""
+    return await _Crowd(config, scale or reference_scale()).run()
