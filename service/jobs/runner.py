@@ -1,7 +1,7 @@
 """Running one job: claim its row, beat a heartbeat while the handler works, record the outcome.
 
-A handler is ``handler(session_factory, params, progress) -> result`` where ``progress(fraction,
-message)`` records how far it is. The claim is one conditional UPDATE (see
+A handler is ``handler(session_factory, job_id, params, progress) -> result`` where
+``progress(fraction, message)`` records how far it is. The claim is one conditional UPDATE (see
 ``service.db.repositories.jobs.claim_job``), so a task delivered twice, or picked up by two
 workers, runs once; a job whose worker died is claimable again once its heartbeat is stale.
 """
@@ -47,7 +47,9 @@ class ProgressFn(Protocol):
     def __call__(self, fraction: float, message: str | None = None) -> None: ...
 
 
-JobHandler = Callable[[sessionmaker[Session], Mapping[str, Any], ProgressFn], dict[str, Any]]
+JobHandler = Callable[
+    [sessionmaker[Session], int, Mapping[str, Any], ProgressFn], dict[str, Any]
+]
 
 
 class _Progress:
@@ -118,7 +120,7 @@ def execute_job(
     error: str | None = None
     result: dict[str, Any] = {}
     try:
-        result = handler(factory, params, progress)
+        result = handler(factory, job_id, params, progress)
     except (DemeanorError, ValueError) as exc:
         # Expected errors (bad input, too few ratings): retrying would fail the same way.
         error = str(exc)

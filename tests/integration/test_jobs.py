@@ -42,7 +42,11 @@ class Recorder:
         self.hold = hold
 
     def __call__(
-        self, _factory: sessionmaker[Session], params: Mapping[str, Any], progress: ProgressFn
+        self,
+        _factory: sessionmaker[Session],
+        _job_id: int,
+        params: Mapping[str, Any],
+        progress: ProgressFn,
     ) -> dict[str, Any]:
         self.calls.append(dict(params))
         progress(0.5, "half way")

@@ -1,0 +1,192 @@
+"""POST /classify (and /api/v1/classify): the dominance level of a gait with the active model.
+
+The JSON body is read as bytes and parsed with orjson straight into numpy
+(``service.modeling.gait_payload``): validating ~14,000 floats through pydantic per element
+would cost more than the classification. The OpenAPI page still documents the body
+(``openapi_extra``). A multipart upload of motion files (BVH, or joint arrays) goes through the
+same importer as ``demeanor import``.
+
+``POST /api/v1/echo-size`` reads the body and answers its length: the benchmark floor that
+``benchmarks/classify.py`` compares /classify against (same server, same body).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any
+
+import orjson
+from fastapi import APIRouter, Request
+from fastapi.responses import Response
+from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import UploadFile
+
+from service.core.gait import Gait, GaitValidationError
+from service.errors import Unprocessable
+from service.modeling.gait_payload import MAX_BATCH, GaitPayloadError, parse_classify_body
+from service.modeling.serving import NO_MODEL_DETAIL, ActiveModelCache, LoadedModel
+from service.web.schemas.classify import (
+    CLASSIFY_REQUEST_BODY,
+    ClassifyAnswer,
+    ClassifyBatchAnswer,
+    EchoSizeAnswer,
+)
+
+__all__ = ["UPLOAD_SUFFIXES", "model_cache", "router"]
+
+router = APIRouter(tags=["classify"])
+
+UPLOAD_SUFFIXES = (".bvh", ".npy", ".json", ".csv")
+_DEFAULT_REFRESH_S = 1.0
+_cache_lock = threading.Lock()
+
+
+def model_cache(request: Request) -> ActiveModelCache:
+    """The app's served-model cache, created on first use (it needs the lifespan's sessions)."""
+    state = request.app.state
+    cache: ActiveModelCache | None = getattr(state, "model_cache", None)
+    if cache is None:
+        with _cache_lock:
+            cache = getattr(state, "model_cache", None)
+            if cache is None:
+                refresh_s = getattr(state.settings, "model_refresh_s", _DEFAULT_REFRESH_S)
+                cache = ActiveModelCache(state.sessionmaker, refresh_s=refresh_s)
+                state.model_cache = cache
+    return cache
+
+
+def _json(content: Any, status_code: int = 200) -> Response:
+    return Response(orjson.dumps(content), status_code=status_code, media_type="application/json")
+
+
+def _classify_json(model: LoadedModel, body: bytes) -> Any:
+    try:
+        parsed = parse_classify_body(body)
+    except GaitPayloadError as exc:
+        raise Unprocessable(str(exc)) from exc
+    answers = model.classify(parsed.gaits)
+    if not parsed.batch:
+        return answers[0]
+    for answer, gait_id in zip(answers, parsed.ids, strict=True):
+        if gait_id is not None:
+            answer["id"] = gait_id
+    return {"results": answers, "model": model.info()}
+
+
+def _load_upload(name: str, data: bytes, skeleton: str, units: str) -> Gait:
+    from service.core.gait.loading import load_gait  # the importer (engineer A)
+
+    suffix = Path(name).suffix.lower()
+    if suffix not in UPLOAD_SUFFIXES:
+        raise Unprocessable(
+            f"file {name!r} has the suffix {suffix or '(none)'!r}; allowed: {list(UPLOAD_SUFFIXES)}"
+        )
+    with tempfile.TemporaryDirectory(prefix="demeanor-upload-") as folder:
+        path = Path(folder) / f"upload{suffix}"
+        path.write_bytes(data)
+        try:
+            unit_choice: str | float = float(units) if _is_number(units) else units
+            return load_gait(path, skeleton=skeleton, units=unit_choice)
+        except (GaitValidationError, ValueError, KeyError) as exc:
+            raise Unprocessable(f"file {name!r}: {exc}") from exc
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+async def _classify_multipart(request: Request, model: LoadedModel) -> Any:
+    form = await request.form(max_files=MAX_BATCH)
+    try:
+        uploads = [item for item in form.getlist("file") if isinstance(item, UploadFile)]
+        if not uploads:
+            fields = sorted(set(form.keys()))
+            raise Unprocessable(
+                f"the multipart body has no file field 'file' (fields received: {fields}); "
+                f"attach one or more motion files ({', '.join(UPLOAD_SUFFIXES)}) as 'file'"
+            )
+        skeleton = str(form.get("skeleton") or "auto")
+        units = str(form.get("units") or "auto")
+        files = [(upload.filename or "upload", await upload.read()) for upload in uploads]
+    finally:
+        await form.close()
+
+    def work() -> Any:
+        gaits = [_load_upload(name, data, skeleton, units) for name, data in files]
+        answers = model.classify(gaits)
+        for answer, (name, _) in zip(answers, files, strict=True):
+            answer["file"] = name
+        if len(answers) == 1:
+            return answers[0]
+        return {"results": answers, "model": model.info()}
+
+    return await run_in_threadpool(work)
+
+
+_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {
+        "model": ClassifyAnswer | ClassifyBatchAnswer,
+        "description": "The level of the gait; a batch or several files answer `results`",
+    },
+    413: {"description": "The body is over the size limit (`DEMEANOR_MAX_BODY_BYTES`)"},
+    422: {"description": "A malformed gait; `detail` names the field and the reason"},
+    503: {"description": f"No model is active: `{{\"detail\": \"{NO_MODEL_DETAIL}\"}}`"},
+}
+
+
+async def classify(request: Request) -> Response:
+    """Predict the dominance level of a gait (or a batch, or uploaded motion files).
+
+    JSON: `{"fps": number > 0, "joints": [[[x, y, z] x 16] x T]}` in the canonical joint order,
+    metres, y up; optional `joint_names` (the 16 names in the order of the columns sent) and
+    `units` (`m`, `cm`, `mm`, `in` or metres per unit). A batch is `{"gaits": [gait, ...]}`.
+    Multipart: one or more `file` fields (BVH, .npy, .json, .csv) with optional `skeleton`
+    and `units` fields, read by the same importer as `demeanor import`.
+    """
+    model = await run_in_threadpool(model_cache(request).get)
+    content_type = request.headers.get("content-type", "")
+    if content_type.startswith("multipart/form-data"):
+        return _json(await _classify_multipart(request, model))
+    body = await request.body()
+    return _json(await run_in_threadpool(_classify_json, model, body))
+
+
+for _path in ("/classify", "/api/v1/classify"):
+    router.add_api_route(
+        _path,
+        classify,
+        methods=["POST"],
+        summary="Classify the dominance of a gait",
+        openapi_extra={"requestBody": CLASSIFY_REQUEST_BODY},
+        responses=_RESPONSES,
+        response_class=Response,
+        operation_id="classify" if _path == "/classify" else "classify_v1",
+    )
+
+
+@router.post(
+    "/api/v1/echo-size",
+    summary="Read the body and answer its length (the benchmark floor)",
+    response_model=EchoSizeAnswer,
+    openapi_extra={
+        "requestBody": {
+            "required": False,
+            "content": {"application/octet-stream": {"schema": {"type": "string"}}},
+        }
+    },
+)
+async def echo_size(request: Request) -> Response:
+    """Read the whole body and answer `{"bytes": n}`.
+
+    The cheapest route that receives what /classify receives: `benchmarks/classify.py` measures
+    /classify against it on the same server in the same run.
+    """
+    body = await request.body()
+    return _json({"bytes": len(body)})
+
