@@ -257,7 +257,7 @@ def stride_and_cycle_components(
     rows = np.arange(d.shape[0])
     swing = d[rows, i_max] - d[rows, i_min]
     legs = sub[list(_HIPS)] - sub[list(_FEET)]
-    leg_length = np.sqrt(np.einsum("fc...,fc...->f...", legs, legs)).mean(axis=(0, 2))
+    leg_length = np.sqrt(np.einsum("fc...,fc...->f...", legs, legs)).mean(axis=-1).mean(axis=0)
     interior = (i_max > 0) & (i_max < n_frames - 1) & (i_min > 0) & (i_min < n_frames - 1)
     by_distance = interior & (swing >= MIN_ALTERNATION * leg_length) & (i_max != i_min)
 
