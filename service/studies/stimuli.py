@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from sqlalchemy.orm import Session
 
 from service.core.gait.gait import JOINT_NAMES
@@ -13,6 +14,7 @@ from service.errors import NotFound
 
 __all__ = ["stimulus_payload"]
 
+JOINT_DECIMALS = 4
 _SERVED_STATUSES = (StudyStatus.OPEN.value, StudyStatus.PAUSED.value)
 
 
@@ -21,13 +23,15 @@ def stimulus_payload(session: Session, stimulus_id: int) -> dict[str, Any]:
 
     Stimuli of open or paused studies are public (they are what every participant is shown and
     carry no participant data; keeping them token-free lets browsers and proxies cache them).
+    Positions are rounded to ``JOINT_DECIMALS`` decimals of a metre.
     Those of draft and closed studies answer 404. The gait id and dataset are left out so
     participants stay blind to them.
     """
     stimulus, study = get_stimulus(session, stimulus_id)
     if study.status not in _SERVED_STATUSES:
         raise NotFound(f"no stimulus with id {stimulus_id} in a running study")
-    frames = frames_from_bytes(stimulus.frames)
+    # 0.1 mm is far below what a player can show and halves the payload against full float64.
+    frames = np.round(frames_from_bytes(stimulus.frames), JOINT_DECIMALS)
     return {
         "id": stimulus.id,
         "fps": stimulus.fps,

@@ -1,0 +1,88 @@
+"""``demeanor export (responses|participants|...) --study SLUG [-o FILE]``: streamed CSV.
+
+A dispatcher: ``EXPORTERS`` maps each kind to a function ``(session, slug) -> (columns, rows)``
+whose rows are produced lazily, so a large study is written row by row. Other kinds (labels,
+features) are added with one line each. Text cells are neutralised against spreadsheet
+formulas (``service.csv_safety``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from service.config import get_settings
+from service.csv_safety import write_csv
+from service.db.engine import make_engine, make_sessionmaker, session_scope
+from service.db.repositories.exports import (
+    PARTICIPANT_COLUMNS,
+    RESPONSE_COLUMNS,
+    iter_participant_rows,
+    iter_response_rows,
+)
+from service.modeling.exports import feature_export, label_export
+
+__all__ = ["EXPORTERS", "Exporter", "export_csv", "register", "run"]
+
+Rows = Iterable[Mapping[str, Any]]
+Exporter = Callable[[Session, str], tuple[Sequence[str], Rows]]
+
+
+def _responses(session: Session, slug: str) -> tuple[Sequence[str], Rows]:
+    return RESPONSE_COLUMNS, iter_response_rows(session, slug)
+
+
+def _participants(session: Session, slug: str) -> tuple[Sequence[str], Rows]:
+    return PARTICIPANT_COLUMNS, iter_participant_rows(session, slug)
+
+
+EXPORTERS: dict[str, Exporter] = {
+    "responses": _responses,
+    "participants": _participants,
+    # ---- one line per further export kind (engineer G: labels, features) ----
+    "labels": label_export,
+    "features": feature_export,
+}
+
+
+def export_csv(url: str, kind: str, slug: str, out: Any) -> int:
+    """Write export ``kind`` of study ``slug`` as CSV to ``out``; returns the rows written."""
+    if kind not in EXPORTERS:
+        raise ValueError(f"export kind {kind!r} is unknown; allowed: {sorted(EXPORTERS)}")
+    engine = make_engine(url)
+    try:
+        with session_scope(make_sessionmaker(engine), write=False) as session:
+            columns, rows = EXPORTERS[kind](session, slug)
+            return write_csv(out, columns, rows)
+    finally:
+        engine.dispose()
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "export",
+        help="CSV exports of a study (stdout by default)",
+        description="Write a study's data as CSV, streamed row by row.",
+    )
+    parser.add_argument("kind", choices=sorted(EXPORTERS), help="what to export")
+    parser.add_argument("--study", required=True, metavar="SLUG", help="the study's slug")
+    parser.add_argument("-o", "--output", type=Path, metavar="FILE",
+                        help="write to FILE instead of standard output")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    url = get_settings().database_url
+    if args.output is None:
+        count = export_csv(url, args.kind, args.study, sys.stdout)
+        sys.stdout.flush()
+    else:
+        with args.output.open("w", encoding="utf-8", newline="") as out:
+            count = export_csv(url, args.kind, args.study, out)
+        print(f"wrote {count} {args.kind} rows to {args.output}", file=sys.stderr)
+    return 0

@@ -1,0 +1,135 @@
+"""``demeanor import PATH... --dataset NAME [--study SLUG] [--skeleton ...] [--units ...]``.
+
+Loads each gait with the gait core (``load_gait``; folders are expanded to their .bvh, .npy,
+.json and .csv files) and adds them as stimuli of dataset NAME of the study, in one unit of
+work: every file loads and every gait id (the file name without suffix) is new in the study, or
+nothing is added. A missing dataset is created with ``--subset-size`` gaits per participant; a
+missing study is created as a draft (``--open`` opens it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from service.config import get_settings
+from service.core.gait.gait import Gait
+from service.core.gait.loading import expand_gait_paths, load_gait
+from service.db.engine import make_engine, make_sessionmaker, session_scope
+from service.db.migrate import migrate
+from service.db.models.study import StudyStatus
+from service.db.repositories.study import get_study
+from service.studies.setup import (
+    DEFAULT_SUBSET_SIZE,
+    ImportReport,
+    add_gaits,
+    create_study,
+    set_study_status,
+)
+
+__all__ = ["import_gaits", "parse_units", "register", "run"]
+
+
+def parse_units(text: str) -> str | float:
+    """``auto``/``m``/``cm``/``in``/... stay names; anything numeric is metres per unit."""
+    try:
+        factor = float(text)
+    except ValueError:
+        return text
+    if not factor > 0:
+        raise ValueError(f"--units {text!r}: a factor must be a positive number of metres")
+    return factor
+
+
+def _load_all(
+    paths: list[str], skeleton: str, units: str | float, fps: float | None
+) -> list[tuple[str, Gait]]:
+    files = expand_gait_paths(paths)
+    if not files:
+        raise ValueError(f"no gait files (.bvh .npy .json .csv) found in {paths}")
+    loaded = []
+    for file in files:
+        options: dict[str, Any] = {"skeleton": skeleton, "units": units}
+        if fps is not None and file.suffix.lower() != ".bvh":
+            options["fps"] = fps
+        loaded.append((Path(file).stem, load_gait(file, **options)))
+    return loaded
+
+
+def import_gaits(
+    url: str,
+    paths: list[str],
+    *,
+    dataset: str,
+    study: str = "demo",
+    skeleton: str = "auto",
+    units: str | float = "auto",
+    fps: float | None = None,
+    subset_size: int = DEFAULT_SUBSET_SIZE,
+    open_study: bool = False,
+) -> tuple[ImportReport, bool]:
+    """Import gait files; returns the report and whether the study was created."""
+    gaits = _load_all(paths, skeleton, units, fps)
+    migrate(url)
+    engine = make_engine(url)
+    try:
+        with session_scope(make_sessionmaker(engine)) as session:
+            created = get_study(session, study) is None
+            if created:
+                create_study(session, slug=study, title=study)
+            report = add_gaits(session, study, dataset, gaits, subset_size=subset_size)
+            if open_study:
+                set_study_status(session, study, StudyStatus.OPEN.value)
+        return report, created
+    finally:
+        engine.dispose()
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "import",
+        help="add gaits (BVH files, folders, joint arrays) to a study as stimuli",
+        description="Add gaits to a dataset of a study as stimuli.",
+    )
+    parser.add_argument("paths", nargs="+", metavar="PATH", help="files or folders")
+    parser.add_argument("--dataset", required=True, metavar="NAME",
+                        help="dataset (block) to add to; created when missing")
+    parser.add_argument("--study", default="demo", metavar="SLUG",
+                        help="study slug (default demo); created as a draft when missing")
+    parser.add_argument("--skeleton", default="auto", metavar="auto|NAME",
+                        help="BVH skeleton preset (default auto-detect)")
+    parser.add_argument("--units", default="auto", type=parse_units,
+                        metavar="auto|m|cm|in|FACTOR", help="length unit (default auto)")
+    parser.add_argument("--fps", type=float, default=None,
+                        help="frame rate of joint arrays that do not declare one")
+    parser.add_argument("--subset-size", type=int, default=DEFAULT_SUBSET_SIZE, metavar="N",
+                        help=f"gaits per participant for a new dataset "
+                        f"(default {DEFAULT_SUBSET_SIZE})")
+    parser.add_argument("--open", action="store_true", dest="open_study",
+                        help="open the study for participants after the import")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    report, created = import_gaits(
+        get_settings().database_url,
+        list(args.paths),
+        dataset=args.dataset,
+        study=args.study,
+        skeleton=args.skeleton,
+        units=args.units,
+        fps=args.fps,
+        subset_size=args.subset_size,
+        open_study=args.open_study,
+    )
+    if created:
+        state = "open" if args.open_study else "draft (pass --open to open it)"
+        print(f"created study {report.study!r}, {state}", file=sys.stderr)
+    if report.dataset_created:
+        print(f"created dataset {report.dataset!r} ({args.subset_size} gaits per participant)",
+              file=sys.stderr)
+    print(f"added {len(report.added)} gaits to {report.study}/{report.dataset}: "
+          + ", ".join(report.added))
+    return 0

@@ -1,0 +1,96 @@
+"""``demeanor serve [--host H] [--port P] [--workers N] [--no-demo]``.
+
+Migrates the database to the newest schema, seeds the ``demo`` study when the database has no
+study yet, prints the participant link, the dashboard and the API docs URLs, then runs uvicorn
+with the ``create_app`` factory (``--workers N`` starts N processes; use PostgreSQL for more than
+one, or keep SQLite, which serialises writers across processes too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from service.config import Settings, get_settings
+from service.db.engine import make_engine, make_sessionmaker, session_scope
+from service.db.migrate import migrate
+from service.demo import DEMO_SLUG, seed_demo
+
+__all__ = ["prepare_database", "register", "run", "urls"]
+
+
+def prepare_database(settings: Settings, *, demo: bool = True) -> bool:
+    """Migrate, and seed the demo study on an empty database; True when it was seeded."""
+    migrate(settings.database_url)
+    if not demo:
+        return False
+    engine = make_engine(settings.database_url)
+    try:
+        with session_scope(make_sessionmaker(engine)) as session:
+            return seed_demo(session) is not None
+    finally:
+        engine.dispose()
+
+
+def urls(settings: Settings, host: str, port: int) -> dict[str, str]:
+    """Where to go: the demo study's link, the dashboard and the API docs."""
+    if settings.public_base_url:
+        base = settings.public_base_url.rstrip("/")
+    else:
+        shown = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+        shown = f"[{shown}]" if ":" in shown else shown
+        base = f"http://{shown}:{port}"
+    return {
+        "study": f"{base}/s/{DEMO_SLUG}",
+        "dashboard": f"{base}/admin",
+        "docs": f"{base}/docs",
+    }
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "serve",
+        help="migrate, seed the demo study, and serve the web application",
+        description="Run the study service (participant pages, API, dashboard).",
+    )
+    parser.add_argument("--host", default="127.0.0.1", help="interface (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    parser.add_argument("--workers", type=int, default=1, metavar="N",
+                        help="uvicorn worker processes (default 1)")
+    parser.add_argument("--no-demo", action="store_true",
+                        help="do not create the demo study on an empty database")
+    parser.add_argument("--forwarded-allow-ips", default="127.0.0.1", metavar="IPS",
+                        help="proxies trusted for X-Forwarded-* headers (default 127.0.0.1)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.workers < 1:
+        raise ValueError(f"--workers is {args.workers}; expected >= 1")
+    if not 0 < args.port < 65536:
+        raise ValueError(f"--port is {args.port}; expected 1..65535")
+    import uvicorn
+
+    settings = get_settings()
+    seeded = prepare_database(settings, demo=not args.no_demo)
+    where = urls(settings, args.host, args.port)
+    if seeded:
+        print(f"created the demo study {DEMO_SLUG!r} (179 synthetic gaits in 3 datasets)")
+    print(f"database:          {settings.database_url}")
+    if not args.no_demo:
+        print(f"participant link:  {where['study']}")
+    print(f"dashboard:         {where['dashboard']}")
+    print(f"API docs:          {where['docs']}")
+    sys.stdout.flush()
+    uvicorn.run(
+        "service.web.app:create_app",
+        factory=True,
+        host=args.host,
+        port=args.port,
+        workers=args.workers,
+        proxy_headers=True,
+        forwarded_allow_ips=args.forwarded_allow_ips,
+        log_level="info",
+    )
+    return 0
