@@ -62,8 +62,8 @@ class CleanupOptions:
     trim_straight: bool = False
     smooth_window_s: float | None = None
     heading_tolerance_deg: float = 30.0
-    min_straight_s: float = 2.0
-    walking_speed_m_s: tuple[float, float] = (0.3, 3.0)
+    min_straight_s: float = 1.5
+    walking_speed_m_s: tuple[float, float] = (0.2, 3.0)
 
     def __post_init__(self) -> None:
         if self.smooth_window_s is not None and not (
@@ -123,26 +123,43 @@ def tpose_mask(
 
 
 def leading_calibration_frames(
-    frames: NDArray[np.float64], fps: float, *, jump_m: float = 0.25, window_s: float = 0.5
+    frames: NDArray[np.float64],
+    fps: float,
+    *,
+    jump_m: float = 0.25,
+    window_s: float = 0.5,
+    hold_speed_m_s: float = 0.25,
 ) -> int:
-    """How many leading frames are calibration: a T-pose run, or frames before an early jump.
+    """How many leading frames are calibration: a T-pose hold, or frames before an early jump.
 
     Notes
     -----
-    ``n = `` the length of the leading run of ``tpose_mask`` frames; then, if within the first
-    ``window_s`` seconds after them the root moves more than ``jump_m`` metres between two
-    consecutive frames (10 m/s at 25 fps, beyond any walk), everything up to that jump is
-    dropped too. The result always leaves at least ``MIN_FRAMES`` frames.
+    Let ``k`` be the length of the leading run of ``tpose_mask`` frames. The run is a
+    calibration pose, and dropped, when it ends in a jump of the root (more than ``jump_m``
+    metres between two consecutive frames, 10 m/s at 25 fps, beyond any walk), or when it is
+    a single frame, or when the root holds still during it (mean horizontal speed below
+    ``hold_speed_m_s``). Arms held out while walking on (the Bandai "musical" walk) are
+    therefore kept. Then, if within the first ``window_s`` seconds after the dropped frames
+    the root jumps, everything up to that jump is dropped too. The result always leaves at
+    least ``MIN_FRAMES`` frames.
     """
-    mask = tpose_mask(frames)
-    n = int(np.argmin(mask)) if not mask.all() else len(mask)
+    n_frames = frames.shape[0]
     root = frames[:, JOINT_INDEX["root"]]
+    steps = np.linalg.norm(np.diff(root, axis=0), axis=1)
+    mask = tpose_mask(frames)
+    k = int(np.argmin(mask)) if not mask.all() else n_frames
+    n = 0
+    if k > 0:
+        ends_in_jump = k < n_frames and steps[k - 1] > jump_m
+        horizontal = np.linalg.norm(np.diff(root[:k, [0, 2]], axis=0), axis=1)
+        holds_still = k == 1 or float(horizontal.mean()) * fps < hold_speed_m_s
+        if ends_in_jump or holds_still:
+            n = k
     window = max(1, round(window_s * fps))
-    steps = np.linalg.norm(np.diff(root[n : n + window + 1], axis=0), axis=1)
-    jumps = np.nonzero(steps > jump_m)[0]
+    jumps = np.nonzero(steps[n : n + window] > jump_m)[0]
     if jumps.size:
         n += int(jumps[-1]) + 1
-    return min(n, frames.shape[0] - MIN_FRAMES)
+    return min(n, n_frames - MIN_FRAMES)
 
 
 def straightest_stretch(
@@ -150,8 +167,9 @@ def straightest_stretch(
     fps: float,
     *,
     heading_tolerance_deg: float = 30.0,
-    min_straight_s: float = 2.0,
-    walking_speed_m_s: tuple[float, float] = (0.3, 3.0),
+    min_straight_s: float = 1.5,
+    walking_speed_m_s: tuple[float, float] = (0.2, 3.0),
+    window_s: float = 2.0,
 ) -> tuple[int, int]:
     """The longest frame range ``[start, stop)`` of straight walking.
 
@@ -162,16 +180,17 @@ def straightest_stretch(
 
     Notes
     -----
-    The root's horizontal travel over one second, centred on frame t (shortened at the ends),
-    gives a walking speed ``s_t`` and heading ``h_t = atan2(dz, dx)``; averaging over a second
-    removes the sway of single steps. A frame walks when ``low <= s_t <= high``. Within each run
+    The root's horizontal travel over ``window_s`` seconds (2 s, more than one gait cycle of a
+    slow walk), centred on frame t and shortened at the ends, gives a walking speed ``s_t`` and
+    heading ``h_t = atan2(dz, dx)``; averaging over the window removes the sideways sway of
+    single steps. A frame walks when ``low <= s_t <= high``. Within each run
     of walking frames the headings are unwrapped, and a two-pointer scan with monotone queues
     finds the longest window whose heading spread ``max h - min h`` is at most the tolerance,
     in O(T).
     """
     n = frames.shape[0]
     root = frames[:, JOINT_INDEX["root"]][:, [0, 2]]
-    half = max(1, round(0.5 * fps))
+    half = max(1, round(0.5 * window_s * fps))
     ahead = np.minimum(np.arange(n) + half, n - 1)
     behind = np.maximum(np.arange(n) - half, 0)
     travel = root[ahead] - root[behind]
