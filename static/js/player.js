@@ -28,6 +28,7 @@
     [0, 13], [13, 14], [14, 15],
   ];
   var MIN_TRAVEL_M = 0.2; // below this the root trajectory says little about the heading
+  var HEAD_ROOM_M = 0.14; // the head is drawn as a disc above the head joint
 
   function horizontalUnit(x, z) {
     var n = Math.hypot(x, z);
@@ -132,10 +133,12 @@
     var ctx = this.canvas.getContext("2d");
     var W = this.canvas.width, H = this.canvas.height;
     var b = this.projection.bounds;
-    // Scale to fit the whole clip (every frame), with a margin, keeping the aspect ratio.
-    var spanX = Math.max(b.maxX - b.minX, 0.5), spanY = Math.max(b.maxY - b.minY, 0.5);
-    var scale = 0.88 * Math.min(W / spanX, H / spanY);
-    var cx = (b.minX + b.maxX) / 2, cy = (b.minY + b.maxY) / 2;
+    // Scale to fit the whole clip (every frame), keeping the aspect ratio, with room above
+    // the head joint for the head's disc and a margin all round.
+    var top = b.maxY + HEAD_ROOM_M;
+    var spanX = Math.max(b.maxX - b.minX, 0.5), spanY = Math.max(top - b.minY, 0.5);
+    var scale = 0.9 * Math.min(W / spanX, H / spanY);
+    var cx = (b.minX + b.maxX) / 2, cy = (b.minY + top) / 2;
     function sx(x) { return W / 2 + (x - cx) * scale; }
     function sy(y) { return H / 2 - (y - cy) * scale; }
 

@@ -68,7 +68,11 @@
   var record = loadRecord();
   record.pending = record.pending || {};
   record.answered = record.answered || {};
-  function saveRecord() { storage.setItem(recordKey, JSON.stringify(record)); }
+  function saveRecord() {
+    storage.setItem(recordKey, JSON.stringify(record));
+    // Visible to tests and to anyone inspecting the page: answers not yet confirmed.
+    document.body.setAttribute("data-pending", String(Object.keys(record.pending || {}).length));
+  }
 
   // ---------------------------------------------------------------- steps and status
   function show(step) {
@@ -78,7 +82,7 @@
     }
     var heading = document.querySelector('[data-step="' + step + '"] h1');
     if (heading) heading.focus({ preventScroll: false });
-    document.body.setAttribute("data-step", step);
+    document.body.setAttribute("data-current-step", step);
   }
   function setStatus(text) { $("status").textContent = text || ""; }
   function fail(message) {
@@ -378,6 +382,8 @@
     var trial = trials[index];
     currentIndex = index;
     shownAt = new Date().toISOString();
+    $("step-trial").setAttribute("data-trial-id", String(trial.id));
+    $("step-trial").setAttribute("data-trial-kind", trial.kind || "rating");
     if (player) player.stop();
     player = null;
     $("trial-number").textContent = String(index + 1);
