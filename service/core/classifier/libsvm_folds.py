@@ -9,6 +9,13 @@ predictions are therefore bit-identical to the pipeline's, not merely close (the
 them fold by fold against plain scikit-learn). libsvm releases the GIL, so folds also run in
 parallel threads without process start-up cost.
 
+The optional ``"gram"`` engine hands libsvm a precomputed RBF Gram matrix instead (numpy
+computes all kernel values of a fold at once; libsvm otherwise computes them one BLAS call per
+pair). It is about 1.5x faster per fold, but its kernel values are rounded differently in the
+last bits, so equality with scikit-learn is verified (tests, and the benchmark over every fold)
+rather than guaranteed by construction: a test gait whose decision value is within about
+1e-12 of a class boundary could in principle flip.
+
 scikit-learn's ``svm._libsvm`` is a private module: the equality tests in
 tests/core/classifier/test_protocol.py fail if a future release changes its arguments.
 """
@@ -16,12 +23,15 @@ tests/core/classifier/test_protocol.py fail if a future release changes its argu
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from sklearn.svm import _libsvm
 
 __all__ = [
+    "ENGINES",
+    "Engine",
     "FoldOutcome",
     "fit_predict_fold",
     "minmax_scale_pair",
@@ -40,6 +50,9 @@ _MAX_ITER = -1
 # The kernel cache only changes how often libsvm recomputes a column, never its value.
 _CACHE_MB = 200.0
 _EMPTY = np.empty(0, dtype=np.float64)
+
+Engine = Literal["exact", "gram"]
+ENGINES: tuple[str, ...] = ("exact", "gram")
 
 
 def minmax_scale_pair(
@@ -71,6 +84,26 @@ def scale_gamma(train_scaled: NDArray[np.float64]) -> float:
     return 1.0 / (train_scaled.shape[1] * variance) if variance != 0 else 1.0
 
 
+def _rbf_gram(
+    train: NDArray[np.float64], test: NDArray[np.float64], gamma: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """K[i, j] = exp(-gamma |a_i - b_j|^2) for train x train and test x train.
+
+    |a - b|^2 = |a|^2 + |b|^2 - 2 a.b, clipped at 0 against rounding; the training diagonal is
+    set to exactly 1, as libsvm's own RBF gives exp(-gamma * 0).
+    """
+    train_sq = np.einsum("ij,ij->i", train, train)
+    test_sq = np.einsum("ij,ij->i", test, test)
+    gram = train_sq[:, None] + train_sq[None, :] - 2.0 * (train @ train.T)
+    cross = test_sq[:, None] + train_sq[None, :] - 2.0 * (test @ train.T)
+    for block in (gram, cross):
+        np.maximum(block, 0.0, out=block)
+        block *= -gamma
+        np.exp(block, out=block)
+    np.fill_diagonal(gram, 1.0)
+    return np.ascontiguousarray(gram), np.ascontiguousarray(cross)
+
+
 @dataclass(frozen=True)
 class FoldOutcome:
     """Predicted class indices (into the fold's training classes) and those classes' codes."""
@@ -86,6 +119,7 @@ def fit_predict_fold(
     *,
     C: float = 1.0,
     gamma: float | str = "scale",
+    engine: Engine = "exact",
 ) -> FoldOutcome:
     """Fit min-max + RBF SVC on one training fold and predict its test fold.
 
@@ -99,6 +133,9 @@ def fit_predict_fold(
         SVC's regularisation parameter (paper: the default 1.0).
     gamma : "scale" or float
         RBF width; "scale" is SVC's default 1 / (n_features * Var(scaled X)).
+    engine : {"exact", "gram"}
+        "exact" (default) makes SVC's own libsvm calls; "gram" passes a precomputed kernel
+        (see the module notes).
 
     Returns
     -------
@@ -117,15 +154,22 @@ def fit_predict_fold(
     # SVC sets libsvm's global verbosity before every fit; without it libsvm prints its log.
     _libsvm.set_verbosity_wrap(0)
     gamma_value = scale_gamma(train_scaled) if gamma == "scale" else float(gamma)
+    if engine == "gram":
+        fit_input, predict_input = _rbf_gram(train_scaled, test_scaled, gamma_value)
+        kernel = "precomputed"
+    elif engine == "exact":
+        fit_input, predict_input, kernel = train_scaled, test_scaled, "rbf"
+    else:
+        raise ValueError(f"engine is {engine!r}; expected one of {ENGINES}")
     (support, vectors, n_support, dual_coef, intercept, prob_a, prob_b, _status, _n_iter) = (
         _libsvm.fit(
-            train_scaled,
+            fit_input,
             y_train.astype(np.float64),
             svm_type=_C_SVC,
             sample_weight=_EMPTY,
             # SVC passes compute_class_weight(None, ...) = ones, not an empty array.
             class_weight=np.ones(present.size, dtype=np.float64),
-            kernel="rbf",
+            kernel=kernel,
             C=float(C),
             nu=_NU,
             probability=0,
@@ -141,7 +185,7 @@ def fit_predict_fold(
         )
     )
     predicted = _libsvm.predict(
-        test_scaled,
+        predict_input,
         support,
         vectors,
         n_support,
@@ -150,7 +194,7 @@ def fit_predict_fold(
         prob_a,
         prob_b,
         svm_type=_C_SVC,
-        kernel="rbf",
+        kernel=kernel,
         degree=_DEGREE,
         coef0=_COEF0,
         gamma=gamma_value,

@@ -14,7 +14,7 @@ from sklearn.model_selection import RepeatedKFold, RepeatedStratifiedKFold
 
 from service.core.classifier.confusion import confusion_counts, confusion_to_json, row_normalised
 from service.core.classifier.labels import level_order_for
-from service.core.classifier.libsvm_folds import fit_predict_fold
+from service.core.classifier.libsvm_folds import ENGINES, Engine, fit_predict_fold
 
 __all__ = ["CVPlan", "CVResult", "ProgressCallback", "plan_splits", "repeated_cv"]
 
@@ -227,6 +227,7 @@ def repeated_cv(
     labels: Sequence[object] | None = None,
     C: float = 1.0,
     n_jobs: int = 1,
+    engine: Engine = "exact",
 ) -> CVResult:
     """Repeated stratified k-fold accuracy of min-max + RBF SVC, scaled inside each fold.
 
@@ -250,6 +251,11 @@ def repeated_cv(
     n_jobs : int
         Threads fitting folds in parallel (libsvm releases the GIL). 1 by default; results do
         not depend on it.
+    engine : {"exact", "gram"}
+        "exact" (default): per fold, the very libsvm calls SVC makes, so the predictions are
+        bit-identical to scikit-learn's. "gram": a precomputed RBF kernel, about 1.5x faster;
+        its predictions matched scikit-learn's on every fold measured, but that is verified,
+        not guaranteed (see ``libsvm_folds``).
 
     Returns
     -------
@@ -267,6 +273,8 @@ def repeated_cv(
     """
     if isinstance(n_jobs, bool) or not isinstance(n_jobs, int) or n_jobs < 1:
         raise ValueError(f"n_jobs is {n_jobs!r}; expected a positive integer")
+    if engine not in ENGINES:
+        raise ValueError(f"engine is {engine!r}; expected one of {ENGINES}")
     data = _encode(X, y, labels)
     features, codes = data.features, data.fit_codes
     plan = plan_splits(
@@ -281,7 +289,9 @@ def repeated_cv(
         single = 0
         for f in range(k):
             train, test = folds[repeat * k + f]
-            outcome = fit_predict_fold(features[train], codes[train], features[test], C=C)
+            outcome = fit_predict_fold(
+                features[train], codes[train], features[test], C=C, engine=engine
+            )
             predictions[test] = outcome.predicted_codes
             accuracies[f] = np.mean(outcome.predicted_codes == codes[test])
             single += outcome.single_class

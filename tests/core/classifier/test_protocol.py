@@ -151,3 +151,18 @@ def test_explicit_label_order_must_cover_the_labels(level_table):
     X, y = level_table
     with pytest.raises(ValueError, match="not in the label order"):
         repeated_cv(X, y, n_repeats=1, labels=LEVELS3)
+
+
+def test_gram_engine_matches_cross_val_score_on_these_folds(level_table):
+    # Verified equality (the gram engine rounds kernel values differently in the last bits).
+    X, y = level_table
+    cv = RepeatedStratifiedKFold(n_splits=10, n_repeats=3, random_state=2)
+    expected = cross_val_score(plain_pipeline(), X, y, cv=cv)
+    result = repeated_cv(X, y, n_repeats=3, random_state=2, engine="gram")
+    np.testing.assert_array_equal(result.fold_accuracies.ravel(), expected)
+
+
+def test_unknown_engine_is_refused(level_table):
+    X, y = level_table
+    with pytest.raises(ValueError, match="engine is 'fast'; expected one of"):
+        repeated_cv(X, y, n_repeats=1, engine="fast")  # type: ignore[arg-type]
