@@ -7,7 +7,10 @@ loop; a million answers fit in a few tens of megabytes.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping, Sequence
+import gc
+import operator
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from itertools import islice
@@ -62,6 +65,8 @@ _FLAG_LOOKUP: dict[Any, int] = {
     "f": 0,
     "yes": 1,
     "no": 0,
+    "1": 1,
+    "0": 0,
 }
 
 
@@ -197,6 +202,23 @@ class RatingsTable:
 # --- building a table from rows -----------------------------------------------------------------
 
 
+@contextmanager
+def paused_gc() -> Iterator[None]:
+    """Pause the cyclic garbage collector while rows are parsed.
+
+    Parsing allocates millions of short-lived, acyclic containers (a list per CSV record, a
+    tuple per column); each burst triggers a collection that rescans everything still alive,
+    which doubled the parse time of a million answers. Reference counting frees them anyway.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def _text(value: object) -> str:
     if value is None:
         return ""
@@ -205,18 +227,39 @@ def _text(value: object) -> str:
     return str(value)
 
 
+def _texts(values: Sequence[object]) -> list[str]:
+    """Values as stripped strings (None as ""), at C speed when they are all strings already."""
+    if set(map(type, values)) <= {str}:
+        return list(map(str.strip, values))  # type: ignore[arg-type]
+    return [_text(v) for v in values]
+
+
 class _Codes:
-    """Assigns consecutive integer codes to distinct strings, in order of first appearance."""
+    """Assigns consecutive integer codes to distinct strings, in order of first appearance.
+
+    Distinct values are found with ``dict.fromkeys`` and codes looked up with ``map``, both at
+    C speed; the Python-level loop runs over the distinct values of a chunk only.
+    """
 
     def __init__(self) -> None:
         self.index: dict[str, int] = {}
 
     def encode(self, values: list[str]) -> NDArray[np.int64]:
         index = self.index
-        setdefault = index.setdefault
-        return np.fromiter(
-            (setdefault(v, len(index)) for v in values), dtype=np.int64, count=len(values)
-        )
+        for key in dict.fromkeys(values):
+            if key not in index:
+                index[key] = len(index)
+        return np.fromiter(map(index.__getitem__, values), dtype=np.int64, count=len(values))
+
+
+def _fast_lookup(
+    values: Sequence[object], table: Mapping[Any, int], dtype: Any
+) -> NDArray[Any] | None:
+    """``table[v]`` for every value at C speed, or None when some value is not in the table."""
+    try:
+        return np.fromiter(map(table.__getitem__, values), dtype=dtype, count=len(values))
+    except (KeyError, TypeError):
+        return None
 
 
 def _parse_rating(value: object, where: str, column: str) -> int:
@@ -239,7 +282,12 @@ def _ratings(
     values: Sequence[object], label: Callable[[int], str], column: str, *, optional: bool
 ) -> tuple[NDArray[np.int8], NDArray[np.bool_]]:
     """Ratings as int8 and a mask of present ones (missing allowed only when ``optional``)."""
-    if any(type(v) is bool for v in values):
+    kinds = set(map(type, values))
+    if bool not in kinds:
+        fast = _fast_lookup(values, _RATING_LOOKUP, np.int8)
+        if fast is not None:
+            return fast, np.ones(len(values), dtype=bool)
+    else:
         bad = next(i for i, v in enumerate(values) if type(v) is bool)
         _parse_rating(values[bad], label(bad), column)
     lookup = _RATING_LOOKUP.get
@@ -255,6 +303,9 @@ def _ratings(
 
 
 def _flags(values: Sequence[object], label: Callable[[int], str], column: str) -> NDArray[np.int8]:
+    fast = _fast_lookup(values, _FLAG_LOOKUP, np.int8)
+    if fast is not None:
+        return fast
     lookup = _FLAG_LOOKUP.get
     flags = np.fromiter((lookup(v, 2) for v in values), dtype=np.int8, count=len(values))
     for i in np.flatnonzero(flags == 2).tolist():
@@ -275,6 +326,27 @@ def _flags(values: Sequence[object], label: Callable[[int], str], column: str) -
 def _floats(
     values: Sequence[object], label: Callable[[int], str], column: str
 ) -> NDArray[np.float64]:
+    """Non-negative numbers, NaN for missing ones ("" or None); vectorised when possible."""
+    try:
+        array = np.asarray(values, dtype=np.float64)  # numbers, numeric strings; None is NaN
+    except (TypeError, ValueError):
+        try:
+            text = np.asarray(values, dtype=str)
+            array = np.where((text == "") | (text == "None"), "nan", text).astype(np.float64)
+        except (TypeError, ValueError):
+            array = _floats_one_by_one(values, label, column)
+    bad = ~(np.isnan(array) | (np.isfinite(array) & (array >= 0)))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise RatingsError(
+            f"{label(i)}: column {column!r} is {values[i]!r}; expected a finite number >= 0"
+        )
+    return array
+
+
+def _floats_one_by_one(
+    values: Sequence[object], label: Callable[[int], str], column: str
+) -> NDArray[np.float64]:
     out = np.empty(len(values), dtype=np.float64)
     for i, value in enumerate(values):
         if value is None or value == "":
@@ -287,10 +359,6 @@ def _floats(
                 f"{label(i)}: column {column!r} is {value!r}; expected a number of "
                 "milliseconds or empty"
             ) from None
-        if not np.isfinite(number) or number < 0:
-            raise RatingsError(
-                f"{label(i)}: column {column!r} is {value!r}; expected a finite number >= 0"
-            )
         out[i] = number
     return out
 
@@ -298,14 +366,14 @@ def _floats(
 def _timestamps(
     values: Sequence[object], label: Callable[[int], str], column: str, memo: dict[object, float]
 ) -> NDArray[np.float64]:
-    out = np.empty(len(values), dtype=np.float64)
-    for i, value in enumerate(values):
-        cached = memo.get(value)
-        if cached is None:
-            cached = _timestamp(value, label(i), column)
-            memo[value] = cached
-        out[i] = cached
-    return out
+    # Answers of one trial share a timestamp: parse each distinct value once.
+    for value in dict.fromkeys(values):
+        if value not in memo:
+            try:
+                memo[value] = _timestamp(value, "", column)
+            except RatingsError:
+                _timestamp(value, label(list(values).index(value)), column)  # raises, with the row
+    return np.fromiter(map(memo.__getitem__, values), dtype=np.float64, count=len(values))
 
 
 def _timestamp(value: object, where: str, column: str) -> float:
@@ -370,7 +438,7 @@ class RowsReader:
             ("gait_id", self._gaits),
             ("dataset", self._datasets),
         ):
-            texts = [v.strip() if type(v) is str else _text(v) for v in columns[column]]
+            texts = _texts(columns[column])
             if "" in texts:
                 bad = texts.index("")
                 raise RatingsError(
@@ -411,6 +479,9 @@ class RowsReader:
             )
 
     def _items(self, values: Sequence[object], label: Callable[[int], str]) -> NDArray[np.int8]:
+        fast = _fast_lookup(values, ITEM_INDEX, np.int8)
+        if fast is not None:
+            return fast
         lookup: Callable[[Any, int], int] = ITEM_INDEX.get
         items = np.fromiter((lookup(v, -1) for v in values), dtype=np.int8, count=len(values))
         for i in np.flatnonzero(items < 0).tolist():
@@ -528,6 +599,13 @@ def ratings_from_rows(
         Naming the row (1-based) and column: missing columns, an empty id, an unknown item, a
         rating that is not an integer in 1..5, a gait listed in two datasets.
     """
+    with paused_gc():
+        return _ratings_from_rows(rows, source)
+
+
+def _ratings_from_rows(
+    rows: Iterable[Mapping[str, str | int | float | bool | None]], source: str
+) -> RatingsTable:
     iterator = iter(rows)
     first = next(iterator, None)
     if first is None:
@@ -541,6 +619,7 @@ def ratings_from_rows(
             gait_datasets=(),
         )
     reader = RowsReader(first.keys(), source)
+    getter = operator.itemgetter(*reader.columns)
     start = 0
     chunk: list[Mapping[str, Any]] = [first, *islice(iterator, CHUNK_ROWS - 1)]
     while chunk:
@@ -549,7 +628,13 @@ def ratings_from_rows(
         def label(i: int, offset: int = offset) -> str:
             return f"{source}: row {offset + i + 1}"
 
-        columns = {name: [row.get(name) for row in chunk] for name in reader.columns}
+        try:  # every row has every column: transpose at C speed
+            transposed = list(zip(*map(getter, chunk), strict=True))
+            columns: dict[str, Sequence[object]] = dict(
+                zip(reader.columns, transposed, strict=True)
+            )
+        except KeyError:
+            columns = {name: [row.get(name) for row in chunk] for name in reader.columns}
         reader.add(columns, label)
         start += len(chunk)
         chunk = list(islice(iterator, CHUNK_ROWS))

@@ -6,9 +6,21 @@ import csv
 from itertools import islice
 from pathlib import Path
 
-from service.core.analysis.ratings import CHUNK_ROWS, RatingsError, RatingsTable, RowsReader
+from service.core.analysis.ratings import (
+    CHUNK_ROWS,
+    RatingsError,
+    RatingsTable,
+    RowsReader,
+    paused_gc,
+)
 
 __all__ = ["read_responses_csv"]
+
+
+def _line(chunk: list[list[str]], first_line: int, index: int) -> int:
+    """The file line where record ``index`` of a chunk starts (only computed for messages):
+    each earlier record took one line plus one per newline inside its quoted fields."""
+    return first_line + sum(1 + sum(f.count("\n") for f in record) for record in chunk[:index])
 
 
 def read_responses_csv(path: str | Path) -> RatingsTable:
@@ -35,11 +47,12 @@ def read_responses_csv(path: str | Path) -> RatingsTable:
 
     Notes
     -----
-    The file is read in chunks of rows that are turned into columns and coded at once, so memory
-    stays at the size of the arrays (a few bytes per answer) rather than one Python object per cell.
+    The file is read in chunks of records, transposed into columns (``zip``) and coded at once,
+    so memory stays near the size of the arrays (a few bytes per answer) rather than one Python
+    object per cell of the whole file, and no Python loop runs per cell.
     """
     path = Path(path)
-    with path.open(newline="", encoding="utf-8-sig") as handle:
+    with paused_gc(), path.open(newline="", encoding="utf-8-sig") as handle:
         records = csv.reader(handle)
         header = next(records, None)
         if header is None:
@@ -49,28 +62,30 @@ def read_responses_csv(path: str | Path) -> RatingsTable:
         positions = {name: names.index(name) for name in reader.columns}
         width = len(names)
         while True:
-            chunk: list[list[str]] = []
-            lines: list[int] = []
-            consumed = 0
-            for record in islice(records, CHUNK_ROWS):
-                consumed += 1
-                if not record:  # a blank line
-                    continue
-                if len(record) != width:
-                    raise RatingsError(
-                        f"{path}, line {records.line_num}: {len(record)} fields; the header has "
-                        f"{width}"
-                    )
-                chunk.append(record)
-                lines.append(records.line_num)
-            if not consumed:
-                break
+            first_line = records.line_num + 1
+            chunk = list(islice(records, CHUNK_ROWS))
             if not chunk:
+                break
+            if set(map(len, chunk)) != {width}:
+                kept = [i for i, record in enumerate(chunk) if record]  # drop blank lines
+                for i in kept:
+                    if len(chunk[i]) != width:
+                        raise RatingsError(
+                            f"{path}, line {_line(chunk, first_line, i)}: {len(chunk[i])} "
+                            f"fields; the header has {width}"
+                        )
+                rows = [chunk[i] for i in kept]
+            else:
+                kept, rows = None, chunk
+            if not rows:
                 continue
 
-            def label(i: int, lines: list[int] = lines) -> str:
-                return f"{path}, line {lines[i]}"
+            def label(
+                i: int, chunk: list[list[str]] = chunk, first: int = first_line,
+                kept: list[int] | None = kept,
+            ) -> str:  # fmt: skip
+                return f"{path}, line {_line(chunk, first, i if kept is None else kept[i])}"
 
-            columns = {name: [r[at] for r in chunk] for name, at in positions.items()}
-            reader.add(columns, label)
+            transposed = list(zip(*rows, strict=True))
+            reader.add({name: transposed[at] for name, at in positions.items()}, label)
     return reader.table()
