@@ -28,7 +28,13 @@ from service.core.gait.gait import (
     GaitValidationError,
     validate_frames,
 )
-from service.core.gait.loading import GAIT_SUFFIXES, expand_gait_paths, gait_from_bvh, load_gait
+from service.core.gait.loading import (
+    GAIT_SUFFIXES,
+    UnsupportedGaitFile,
+    expand_gait_paths,
+    gait_from_bvh,
+    load_gait,
+)
 from service.core.gait.skeleton import SKELETON_PRESETS, SkeletonMappingError, auto_joint_map
 from service.core.gait.synth import WalkerParams, random_walker_params, synthesize_walk
 from service.core.gait.units import UnitsError
@@ -55,6 +61,7 @@ __all__ = [
     "GaitValidationError",
     "SkeletonMappingError",
     "UnitsError",
+    "UnsupportedGaitFile",
     "WalkerParams",
     "auto_joint_map",
     "compute_features",

@@ -197,7 +197,8 @@ def axis_rotations(axis: int, degrees: NDArray[np.float64]) -> NDArray[np.float6
 
 def read_bvh(path: str | Path) -> BvhMotion:
     """Read and parse a BVH file (any line endings, tabs or spaces)."""
-    text = Path(path).read_text(encoding="utf-8", errors="replace")
+    # utf-8-sig drops a byte-order mark, which some Windows exporters write.
+    text = Path(path).read_text(encoding="utf-8-sig", errors="replace")
     try:
         return parse_bvh(text)
     except BvhParseError as exc:
@@ -261,7 +262,7 @@ def parse_bvh(text: str) -> BvhMotion:
         or more frames than declared, a frame line with the wrong number of values, or a
         non-numeric or non-finite value.
     """
-    lines = text.splitlines()
+    lines = text.removeprefix("\ufeff").splitlines()
     motion_line = next((i for i, line in enumerate(lines) if line.strip() == "MOTION"), None)
     if motion_line is None:
         raise BvhParseError('no line "MOTION" found; expected a HIERARCHY and a MOTION section')

@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from service.core.gait.arrays import ARRAY_SUFFIXES, JointArrayError, read_joint_array
+from service.core.gait.arrays import ARRAY_SUFFIXES, read_joint_array
 from service.core.gait.bvh import BvhMotion, read_bvh
 from service.core.gait.cleanup import CleanupOptions, apply_cleanup
-from service.core.gait.gait import JOINT_NAMES, Gait
+from service.core.gait.gait import JOINT_INDEX, JOINT_NAMES, Gait, GaitValidationError
 from service.core.gait.skeleton import (
     SKELETON_PRESETS,
     SkeletonMappingError,
@@ -26,11 +26,21 @@ from service.core.gait.skeleton import (
 )
 from service.core.gait.units import UnitChoice, detect_units, resolve_units
 
-__all__ = ["GAIT_SUFFIXES", "expand_gait_paths", "gait_from_bvh", "load_gait"]
+__all__ = [
+    "GAIT_SUFFIXES",
+    "UnsupportedGaitFile",
+    "expand_gait_paths",
+    "gait_from_bvh",
+    "load_gait",
+]
 
 GAIT_SUFFIXES: tuple[str, ...] = (".bvh", *ARRAY_SUFFIXES)
 
 SkeletonArg = str | Mapping[str, str]
+
+
+class UnsupportedGaitFile(GaitValidationError):
+    """A file whose suffix is not a gait format, or options that do not apply to its format."""
 
 
 def expand_gait_paths(paths: Iterable[str | Path]) -> list[Path]:
@@ -110,7 +120,7 @@ def load_gait(
     file = Path(path)
     suffix = file.suffix.lower()
     if suffix not in GAIT_SUFFIXES:
-        raise JointArrayError(
+        raise UnsupportedGaitFile(
             f"{file}: unsupported suffix {file.suffix!r}; "
             f"expected one of {', '.join(GAIT_SUFFIXES)}"
         )
@@ -118,7 +128,7 @@ def load_gait(
         raise FileNotFoundError(f"{file}: no such file")
     if suffix == ".bvh":
         if fps is not None:
-            raise JointArrayError(f"{file}: fps is given ({fps!r}) but a BVH file has its own")
+            raise UnsupportedGaitFile(f"{file}: fps is given ({fps!r}) but a BVH file has its own")
         motion = read_bvh(file)
         try:
             return gait_from_bvh(
@@ -127,7 +137,7 @@ def load_gait(
         except SkeletonMappingError as exc:
             raise type(exc)(f"{file}: {exc}") from exc
     if not (isinstance(skeleton, str) and skeleton in {"auto", "canonical"}):
-        raise SkeletonMappingError(
+        raise UnsupportedGaitFile(
             f"{file}: skeleton {skeleton!r} applies to BVH files; joint arrays are already in "
             "the canonical 16-joint order (use joint_names in JSON or a CSV header to reorder)"
         )
@@ -190,6 +200,7 @@ def gait_from_bvh(
             "or a mapping of the 16 canonical joints to source joint names"
         )
     raw = motion.world_positions([joint_map[joint] for joint in JOINT_NAMES])
+    _check_y_up(raw, source)
     unit = resolve_units(units) or known_unit
     if unit is None:
         unit = detect_units(raw, cgspeed_candidate=cgspeed)
@@ -205,3 +216,21 @@ def gait_from_bvh(
         frames, report = apply_cleanup(frames, motion.fps, cleanup)
         metadata["cleanup"] = report
     return Gait(frames=frames, fps=motion.fps, source=source, metadata=metadata)
+
+
+def _check_y_up(raw: np.ndarray, source: str) -> None:
+    """Refuse a skeleton that does not stand along +y (a z-up export, say), naming what it saw.
+
+    The test: the median over frames of ``(y_head - y_root) / |head - root|`` must exceed 0.5,
+    i.e. the trunk is within 60 degrees of vertical. Every file in ../shared/data gives > 0.9.
+    """
+    trunk = raw[:, JOINT_INDEX["head"]] - raw[:, JOINT_INDEX["root"]]
+    length = np.linalg.norm(trunk, axis=1)
+    upright = np.median(trunk[:, 1] / np.maximum(length, 1e-12))
+    if not upright > 0.5:
+        axis = "xyz"[int(np.argmax(np.abs(np.median(trunk, axis=0))))]
+        raise GaitValidationError(
+            f"{source or 'BVH'}: the head is not above the root along +y (median vertical share "
+            f"of root->head {upright:.2f}; the trunk runs mostly along {axis}); expected a y-up "
+            "BVH, as the importer does not rotate skeletons"
+        )

@@ -22,7 +22,7 @@ from service.core.gait import (
     expand_gait_paths,
     load_gait,
 )
-from service.core.gait.arrays import JointArrayError
+from service.core.gait.loading import UnsupportedGaitFile
 from service.core.gait.units import standing_height
 from tests.conftest import SHARED_DATA
 
@@ -129,7 +129,9 @@ def test_cleanup_is_recorded_and_off_by_default(shared_data: Path) -> None:
 def test_unsupported_suffix_and_missing_file(tmp_path: Path) -> None:
     odd = tmp_path / "walk.c3d"
     odd.write_bytes(b"\0")
-    with pytest.raises(JointArrayError, match=r"unsupported suffix '\.c3d'; expected one of .bvh"):
+    with pytest.raises(
+        UnsupportedGaitFile, match=r"unsupported suffix '\.c3d'; expected one of .bvh"
+    ):
         load_gait(odd)
     with pytest.raises(FileNotFoundError, match=r"nope\.bvh"):
         load_gait(tmp_path / "nope.bvh")
@@ -142,7 +144,7 @@ def test_joint_arrays_dispatch_and_reject_bvh_options(tmp_path: Path) -> None:
     gait = load_gait(path)
     np.testing.assert_array_equal(gait.frames, frames)
     assert gait.fps == 50.0
-    with pytest.raises(SkeletonMappingError, match="applies to BVH files"):
+    with pytest.raises(UnsupportedGaitFile, match="applies to BVH files"):
         load_gait(path, skeleton="bandai")
     npy = tmp_path / "g.npy"
     np.save(npy, frames)
@@ -261,3 +263,27 @@ def test_expand_gait_paths_sorts_folders_and_keeps_files(tmp_path: Path) -> None
     assert expand_gait_paths([tmp_path])[0] == tmp_path / "a.json"
     with pytest.raises(FileNotFoundError, match="missing"):
         expand_gait_paths([tmp_path / "missing"])
+
+
+def test_a_z_up_skeleton_is_refused_not_mangled(shared_data: Path, tmp_path: Path) -> None:
+    # Swap the y and z offsets of the CMU rig: its trunk now runs along z.
+    text = (shared_data / "cmu_bvh11" / "131_01.bvh").read_text()
+    head, motion = text.split("MOTION", 1)
+
+    def swap(line: str) -> str:
+        parts = line.split()
+        if parts and parts[0] == "OFFSET":
+            return line.replace(line.strip(), f"OFFSET {parts[1]} {parts[3]} {parts[2]}")
+        return line
+
+    path = tmp_path / "z_up.bvh"
+    path.write_text("\n".join(swap(line) for line in head.splitlines()) + "\nMOTION" + motion)
+    with pytest.raises(GaitValidationError, match=r"not above the root along \+y.*along z"):
+        load_gait(path, units="cm")
+
+
+def test_a_byte_order_mark_is_accepted(shared_data: Path, tmp_path: Path) -> None:
+    source = shared_data / "pymo_demo" / "AV_8Walk_Meredith_HVHA_Rep1.bvh"
+    path = tmp_path / "bom.bvh"
+    path.write_bytes(b"\xef\xbb\xbf" + source.read_bytes())
+    np.testing.assert_array_equal(load_gait(path).frames, load_gait(source).frames)
