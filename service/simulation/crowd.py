@@ -158,6 +158,9 @@ class CrowdReport:
     completion_codes: Counter[str] = field(default_factory=Counter)
     # (worker_id, trial_id) -> ratings acknowledged by the server, for exactly-once checks.
     acknowledged: dict[tuple[str, int], dict[str, int]] = field(default_factory=dict)
+    # stimulus URL -> the latent dominance the crowd gave that clip.
+    dominance: dict[str, float] = field(default_factory=dict)
+    run_id: str = ""
 
     @property
     def failed(self) -> int:
@@ -254,7 +257,10 @@ class _Crowd:
         worker = f"sim-{config.run_id}-{index}"
         sign_up: dict[str, Any] = {"platform": config.platform, "worker_id": worker}
         if config.platform == "prolific":
-            sign_up |= {"study_id": f"sim-{config.run_id}", "session_id": f"{worker}-s"}
+            sign_up |= {"prolific_study_id": f"sim-{config.run_id}",
+                        "prolific_session_id": f"{worker}-s"}
+        elif config.platform == "mturk":
+            sign_up |= {"assignment_id": f"{worker}-a", "hit_id": f"sim-{config.run_id}"}
         response = await self.request(
             client, "session", "POST", f"{base}/api/v1/studies/{config.study}/sessions",
             json=sign_up, expect=(201,),
@@ -317,6 +323,8 @@ class _Crowd:
             workers = [worker(client) for _ in range(min(config.concurrency, config.participants))]
             await asyncio.gather(*workers)
         self.report.seconds = time.perf_counter() - started
+        self.report.dominance = dict(self.dominance)
+        self.report.run_id = config.run_id
         return self.report
 
 

@@ -7,14 +7,21 @@ added to ``protected`` can forget it.
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from collections.abc import Iterator
+from itertools import chain
+from typing import Annotated, Any, Literal
+from urllib.parse import quote
 
 from fastapi import APIRouter, Depends, Form, Request
-from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from fastapi.responses import HTMLResponse, RedirectResponse, Response, StreamingResponse
+from sqlalchemy.orm import Session
 
 from service.accounts import authenticate
+from service.commands.export import EXPORTERS
+from service.csv_safety import csv_lines
 from service.db.models.auth import User
 from service.db.repositories.accounts import study_progress
+from service.errors import NotFound
 from service.web.auth import csrf_token, require_csrf, require_researcher, sign_in, sign_out
 from service.web.deps import DbSession
 from service.web.templating import get_templates
@@ -108,6 +115,72 @@ def list_studies(db: DbSession) -> list[dict[str, Any]]:
         }
         for p in study_progress(db)
     ]
+
+
+ExportKind = Literal["labels", "responses", "participants", "features"]
+# Rows per streamed chunk: small enough to start at once, large enough to keep overhead low.
+_CHUNK_ROWS = 200
+
+
+def _open_export(session: Session, kind: str, slug: str) -> tuple[list[str], Iterator[Any]]:
+    """The columns and rows of an export, with its first row already read.
+
+    Reading one row runs the exporter's checks (the study exists; labels exist) now, so they
+    become a clean 404 instead of a stream that breaks after its status line was sent.
+    """
+    try:
+        columns, rows = EXPORTERS[kind](session, slug)
+        iterator = iter(rows)
+        first = next(iterator, None)
+    except ValueError as exc:
+        if kind != "labels":
+            raise
+        raise NotFound(f"no labels yet for study {slug!r}: {exc}") from exc
+    return list(columns), iterator if first is None else chain([first], iterator)
+
+
+@protected.get(
+    "/api/v1/studies/{slug}/export/{kind}.csv",
+    tags=["researcher"],
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"text/csv": {}}, "description": "The CSV, streamed"},
+        404: {"description": "No such study, or no labels yet"},
+    },
+)
+def export_csv(slug: str, kind: ExportKind, request: Request) -> StreamingResponse:
+    """A study's data as CSV (the same exports as ``demeanor export``), streamed row by row.
+
+    Text cells are neutralised against spreadsheet formulas.
+    """
+    # The stream outlives the request-scoped session, so it reads through its own session,
+    # closed when the last row has been sent (or the client goes away).
+    session: Session = request.app.state.sessionmaker()
+    try:
+        columns, rows = _open_export(session, kind, slug)
+    except BaseException:
+        session.close()
+        raise
+
+    def body() -> Iterator[str]:
+        try:
+            chunk: list[str] = []
+            for line in csv_lines(columns, rows):
+                chunk.append(line)
+                if len(chunk) >= _CHUNK_ROWS:
+                    yield "".join(chunk)
+                    chunk.clear()
+            if chunk:
+                yield "".join(chunk)
+        finally:
+            session.close()
+
+    filename = quote(f"{slug}-{kind}.csv")
+    return StreamingResponse(
+        body(),
+        media_type="text/csv; charset=utf-8",
+        headers={"Content-Disposition": f"attachment; filename*=UTF-8''{filename}"},
+    )
 
 
 router = APIRouter()
