@@ -96,3 +96,64 @@ def live_server(app: Any) -> Iterator[str]:
     finally:
         server.should_exit = True
         thread.join(10)
+
+
+def seed_small_study(
+    factory: sessionmaker[Session],
+    slug: str,
+    *,
+    datasets: tuple[tuple[str, int, int], ...] = (("CMU", 12, 6), ("BML", 24, 12)),
+    n_frames: int = 90,
+    seed: int = 0,
+) -> None:
+    """An open study of synthetic walkers (the demo's recipe, fewer and shorter gaits)."""
+    from service.db.models.study import StudyStatus
+    from service.studies.setup import DatasetSpec, add_gaits, create_study
+
+    rng = np.random.default_rng(seed)
+    with session_scope(factory) as session:
+        create_study(
+            session,
+            slug=slug,
+            title=f"test study {slug}",
+            datasets=[DatasetSpec(name, subset) for name, _n, subset in datasets],
+            status=StudyStatus.OPEN.value,
+            completion_code="TEST-DONE",
+        )
+        for name, n_gaits, subset in datasets:
+            gaits = [
+                (
+                    f"{name}_{i + 1:03d}",
+                    synthesize_walk(
+                        random_walker_params(rng),
+                        n_frames=n_frames,
+                        fps=30.0,
+                        seed=int(rng.integers(2**31)),
+                    ),
+                )
+                for i in range(n_gaits)
+            ]
+            add_gaits(session, slug, name, gaits, subset_size=subset)
+
+
+def run_simulated_crowd(url: str, slug: str, *, participants: int, seed: int = 0) -> Any:
+    """Let H's simulated crowd take the study through the HTTP participant API."""
+    import asyncio
+
+    from service.simulation.crowd import CrowdConfig, run_crowd
+
+    report = asyncio.run(
+        run_crowd(
+            CrowdConfig(
+                urls=(url,),
+                study=slug,
+                participants=participants,
+                concurrency=4,
+                seed=seed,
+                stimulus_fetch="once",
+            )
+        )
+    )
+    if report.failed or report.sessions_completed != participants:
+        raise RuntimeError(f"the simulated crowd did not complete: {report.summary()}")
+    return report

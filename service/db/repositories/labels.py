@@ -111,7 +111,7 @@ def study_stimuli(session: Session, study_id: int) -> list[StimulusRow]:
         .where(Stimulus.study_id == study_id)
         .order_by(Stimulus.id)
     )
-    return _stimulus_rows(rows.tuples())
+    return _stimulus_rows(rows)
 
 
 def add_analysis_run(
@@ -189,7 +189,7 @@ def labelled_stimuli(
     if level5 is not None:
         query = query.where(GaitLabel.level5 == level5)
     out = []
-    for label, stimulus, dataset in session.execute(query).tuples():
+    for label, stimulus, dataset in session.execute(query):
         (row,) = _stimulus_rows([(stimulus, dataset)])
         out.append(LabelledStimulus(stimulus=row, label=label))
     return out
@@ -206,7 +206,7 @@ def cached_features(
             StimulusFeature.feature_version == feature_version,
             StimulusFeature.stimulus_id.in_(list(stimulus_ids)),
         )
-    ).tuples()
+    )
     return {stimulus_id: list(values) for stimulus_id, values in rows}
 
 
