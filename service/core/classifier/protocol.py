@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from sklearn.model_selection import RepeatedKFold, RepeatedStratifiedKFold
+from threadpoolctl import threadpool_limits
 
 from service.core.classifier.confusion import confusion_counts, confusion_to_json, row_normalised
 from service.core.classifier.labels import level_order_for
@@ -299,15 +300,17 @@ def repeated_cv(
 
     fold_acc = np.empty((plan.n_repeats, k), dtype=np.float64)
     oof = np.empty((plan.n_repeats, codes.shape[0]), dtype=np.int16)
-    single_class_folds = 0
-    if n_jobs == 1:
-        outcomes = map(run_repeat, range(plan.n_repeats))
-        single_class_folds = _collect(outcomes, fold_acc, oof, progress)
-    else:
-        with ThreadPoolExecutor(max_workers=n_jobs) as pool:
-            single_class_folds = _collect(
-                pool.map(run_repeat, range(plan.n_repeats)), fold_acc, oof, progress
-            )
+    # The Gram matrices are ~180 x 180: BLAS threads only contend there (measured 5-15x
+    # slower on a busy 2-core machine), so BLAS runs single-threaded for the duration.
+    with threadpool_limits(limits=1, user_api="blas"):
+        if n_jobs == 1:
+            outcomes = map(run_repeat, range(plan.n_repeats))
+            single_class_folds = _collect(outcomes, fold_acc, oof, progress)
+        else:
+            with ThreadPoolExecutor(max_workers=n_jobs) as pool:
+                single_class_folds = _collect(
+                    pool.map(run_repeat, range(plan.n_repeats)), fold_acc, oof, progress
+                )
     notes = list(plan.notes)
     if single_class_folds:
         notes.append(
