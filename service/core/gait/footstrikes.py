@@ -36,15 +36,20 @@ MIN_SEPARATION_S: Final = 0.4
 # Height band, as fractions of the foot's typical height above the local ground (the 95th
 # percentile of height minus the lowest height within +-GROUND_WINDOW_S): a strike lies in the
 # lowest quarter; the foot counts as swinging in the upper half.
-GROUND_WINDOW_S: Final = 1.0
+GROUND_WINDOW_S: Final = 0.5
 GROUND_BAND: Final = 0.25
 LIFT_BAND: Final = 0.5
 # A strike's foot speed is below this fraction of the foot's mean speed over the clip (a foot's
 # mean speed is the walking speed: it is still in stance and about twice as fast in swing).
 SLOW_FRACTION: Final = 0.5
 SETTLE_S: Final = 0.1
+# The smallest typical lift of a stepping foot, in leg lengths (an ankle rises ~0.1-0.2 leg
+# lengths in swing; 1-mm capture noise while standing stays far below this).
+MIN_LIFT: Final = 0.04
 # The foot-distance fallback needs the feet to alternate by at least this share of leg length.
 MIN_ALTERNATION: Final = 0.2
+# Values of the foot-distance signal within this many leg lengths of its extremum tie with it.
+TIE_TOLERANCE: Final = 1e-3
 # Below this root speed (m/s) a clip is treated as standing: stride 0 m, cycle 0 s.
 STANDING_SPEED: Final = 0.05
 GRAVITY: Final = 9.81
@@ -109,12 +114,20 @@ def heading_xz(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.
     return -dz / norm, dx / norm
 
 
-def _strikes(
-    feet: NDArray[np.float64], fps: float
-) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
-    """Foot strikes of a batch as (foot index, gait index, frame index), sorted in that order.
+def _leg_length(q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Mean hip-to-foot distance of each gait of a batch in the ``to_components`` layout, (N,)."""
+    legs = q[list(_HIPS)] - q[list(_FEET)]
+    per_leg = np.sqrt(np.einsum("fc...,fc...->f...", legs, legs)).mean(axis=-1)
+    return np.asarray(per_leg.mean(axis=0))
 
-    ``feet`` has shape (2, 3, N, T): the coordinates of the left and right foot trajectories.
+
+def _strikes(
+    feet: NDArray[np.float64], fps: float, leg_length: NDArray[np.float64]
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    """Foot strikes of a batch as (foot, gait, landing frame, lowest frame), sorted in that order.
+
+    ``feet`` has shape (2, 3, N, T): the coordinates of the left and right foot trajectories;
+    ``leg_length`` (N,) sets the smallest lift that counts as a step.
     """
     n_frames = feet.shape[-1]
     height = feet[:, 1]
@@ -135,6 +148,8 @@ def _strikes(
     lift = height - minimum_filter1d(height, size=ground_size, axis=-1, mode="nearest")
     rank = int(np.ceil(0.95 * (n_frames - 1)))
     span = np.partition(lift, rank, axis=-1)[..., rank, None]
+    # A foot that never rises by MIN_LIFT leg lengths is not stepping (noise while standing).
+    span = np.maximum(span, MIN_LIFT * leg_length[None, :, None])
     near_ground = lift <= GROUND_BAND * span
     mean_speed = step_speed.mean(axis=-1, keepdims=True)
     # Slow: the foot comes to rest within +-SETTLE_S of the candidate (at heel contact the ankle
@@ -144,23 +159,35 @@ def _strikes(
     slow = slow <= SLOW_FRACTION * mean_speed
     # Swinging: lifted well off the ground, or moving faster than average clear of it (a clip
     # may begin with a foot already on its way down).
-    swinging = ((lift > LIFT_BAND * span) | ((speed > mean_speed) & ~near_ground)) & (span > 0.0)
+    swinging = (lift > LIFT_BAND * span) | ((speed > mean_speed) & ~near_ground)
 
     half_window = max(1, int(np.ceil(MIN_SEPARATION_S * fps)))
     size = min(2 * half_window + 1, 2 * n_frames + 1)
     local_min = height <= minimum_filter1d(height, size=size, axis=-1, mode="nearest")
     foot_i, gait_i, frame_i = np.nonzero(local_min & near_ground & slow)
     if gait_i.size == 0:
-        return foot_i, gait_i, frame_i
+        return foot_i, gait_i, frame_i, frame_i
 
-    # A strike needs a swing (a swinging frame) since the previous candidate of the same foot: this
-    # keeps one strike per stance and none while the subject stands still.
+    # A strike needs a swing (a swinging frame) since the previous candidate of the same foot:
+    # this keeps one strike per stance and none while the subject stands still.
     lifts = np.cumsum(swinging, axis=-1)[foot_i, gait_i, frame_i]
     new_group = np.ones(gait_i.size, dtype=bool)
     new_group[1:] = (gait_i[1:] != gait_i[:-1]) | (foot_i[1:] != foot_i[:-1])
     lifts_before = np.where(new_group, 0, np.concatenate(([0], lifts[:-1])))
     valid = lifts > lifts_before
-    return foot_i[valid], gait_i[valid], frame_i[valid]
+    foot_i, gait_i, lowest = foot_i[valid], gait_i[valid], frame_i[valid]
+
+    # The strike's time is the landing: the first frame of the run of settled frames (on the
+    # ground and at rest) that holds the lowest point. A flat stance with capture noise has its
+    # lowest point anywhere in the stance; its landing is sharp.
+    settled = near_ground & (speed <= SLOW_FRACTION * mean_speed)
+    begins = settled.copy()
+    begins[..., 1:] &= ~settled[..., :-1]
+    run_start = np.maximum.accumulate(np.where(begins, np.arange(n_frames), 0), axis=-1)
+    landing = np.where(
+        settled[foot_i, gait_i, lowest], run_start[foot_i, gait_i, lowest], lowest
+    )
+    return foot_i, gait_i, landing, lowest
 
 
 def stride_and_cycle_batch(
@@ -189,18 +216,22 @@ def stride_and_cycle_batch(
     METHOD.md section 3, features 28 and 29 (paper, Table 2: "stride length", "gait cycle time").
 
     1. **strikes.** A strike of a foot is a frame where its height is the lowest within
-       +-0.4 s, its height above the local ground (the lowest point within +-1 s) is in the
-       lowest quarter of its typical value (95th percentile), its speed within +-0.1 s drops
-       to at most half the foot's mean speed, and the foot has swung since the previous
-       candidate (lifted into the upper half, or faster than its mean speed off the ground).
-       With strikes k_0 < k_1 < ... of one foot,
-       stride = mean_i |p_xz[k_{i+1}] - p_xz[k_i]| and cycle = mean_i (k_{i+1} - k_i) / fps,
-       pooled over the consecutive pairs of both feet.
+       +-0.4 s, its height above the local ground (the lowest point within +-0.5 s) is in the
+       lowest quarter of its typical value (95th percentile, at least 0.04 leg lengths), its
+       speed within +-0.1 s drops to at most half the foot's mean speed, and the foot has
+       swung since the previous candidate (lifted into the upper half, or faster than its mean
+       speed off the ground).
+       The strike's time k is its landing (the first frame of the settled run, on the ground
+       and at rest, holding the lowest point m). With strikes (k_0, m_0), (k_1, m_1), ... of one
+       foot, stride = mean_i |p_xz[m_{i+1}] - p_xz[m_i]| and
+       cycle = mean_i (k_{i+1} - k_i) / fps, pooled over the consecutive pairs of both feet.
     2. **foot_distance** (no foot has two strikes, e.g. a clip shorter than a cycle). The
        left-right foot distance along the heading, d(t) = (p_lfoot - p_rfoot) . forward, swings
        between +step and -step once per cycle. When its maximum and minimum are both interior
-       (true extrema) and differ by at least 0.2 leg lengths: stride = max d - min d (the two
-       steps) and cycle = 2 |t_max - t_min| (the two extrema are half a cycle apart).
+       (true extrema: the frames within 0.001 leg lengths of each touch neither end) and differ
+       by at least 0.2 leg lengths: stride = max d - min d (the two steps) and
+       cycle = 2 |t_max - t_min| (the two extrema, each the centre of its tied frames, are half
+       a cycle apart).
     3. **speed.** Otherwise, from the root's mean horizontal speed v and the leg length h (mean
        hip-foot distance), Alexander's relation for human walking (R. McN. Alexander, "The gaits
        of bipedal and quadrupedal animals", Int. J. Robotics Research 3, 1984):
@@ -224,7 +255,8 @@ def stride_and_cycle_components(
     """
     n_gaits, n_frames = q.shape[2:]
     feet = q[list(_FEET)]  # (2, 3, N, T)
-    foot_i, gait_i, frame_i = _strikes(feet, fps)
+    leg_length = _leg_length(q)
+    foot_i, gait_i, frame_i, lowest = _strikes(feet, fps, leg_length)
 
     stride: NDArray[np.float64] = np.zeros(n_gaits)
     cycle: NDArray[np.float64] = np.zeros(n_gaits)
@@ -232,8 +264,8 @@ def stride_and_cycle_components(
     if gait_i.size > 1:
         same = (gait_i[1:] == gait_i[:-1]) & (foot_i[1:] == foot_i[:-1])
         owner = gait_i[1:][same]
-        px = feet[foot_i, 0, gait_i, frame_i]
-        pz = feet[foot_i, 2, gait_i, frame_i]
+        px = feet[foot_i, 0, gait_i, lowest]
+        pz = feet[foot_i, 2, gait_i, lowest]
         dist = np.hypot(np.diff(px), np.diff(pz))[same]
         dt = np.diff(frame_i)[same] / fps
         pairs = np.bincount(owner, minlength=n_gaits).astype(np.float64)
@@ -251,15 +283,24 @@ def stride_and_cycle_components(
     sub = q[:, :, todo]
     fx, fz = forward if forward is not None else heading_xz(q)
     fx, fz = fx[todo], fz[todo]
+    leg_length = leg_length[todo]
     d = (sub[_FEET[0], 0] - sub[_FEET[1], 0]) * fx + (sub[_FEET[0], 2] - sub[_FEET[1], 2]) * fz
-    i_max = np.argmax(d, axis=-1)
-    i_min = np.argmin(d, axis=-1)
-    rows = np.arange(d.shape[0])
-    swing = d[rows, i_max] - d[rows, i_min]
-    legs = sub[list(_HIPS)] - sub[list(_FEET)]
-    leg_length = np.sqrt(np.einsum("fc...,fc...->f...", legs, legs)).mean(axis=-1).mean(axis=0)
-    interior = (i_max > 0) & (i_max < n_frames - 1) & (i_min > 0) & (i_min < n_frames - 1)
-    by_distance = interior & (swing >= MIN_ALTERNATION * leg_length) & (i_max != i_min)
+    # Each extremum is the centre of the frames within TIE_TOLERANCE leg lengths of it (exact
+    # data can have a flat extremum, e.g. double support); it is a true extremum when that run
+    # touches neither end of the clip.
+    tol = (TIE_TOLERANCE * leg_length)[:, None]
+    centres = []
+    interior = np.ones(d.shape[0], dtype=bool)
+    highest = d >= d.max(axis=-1, keepdims=True) - tol
+    lowest = d <= d.min(axis=-1, keepdims=True) + tol
+    for near in (highest, lowest):
+        first = np.argmax(near, axis=-1)
+        last = n_frames - 1 - np.argmax(near[:, ::-1], axis=-1)
+        interior &= (first > 0) & (last < n_frames - 1)
+        centres.append((first + last) / 2.0)
+    swing = d.max(axis=-1) - d.min(axis=-1)
+    by_distance = interior & (swing >= MIN_ALTERNATION * leg_length)
+    half_cycle = np.abs(centres[0] - centres[1]) / fps
 
     root_dx = np.diff(sub[_ROOT, 0], axis=-1)
     root_dz = np.diff(sub[_ROOT, 2], axis=-1)
@@ -272,7 +313,7 @@ def stride_and_cycle_components(
     speed_cycle = np.where(walking, alexander / safe_v, 0.0)
 
     stride[todo] = np.where(by_distance, swing, speed_stride)
-    cycle[todo] = np.where(by_distance, 2.0 * np.abs(i_max - i_min) / fps, speed_cycle)
+    cycle[todo] = np.where(by_distance, 2.0 * half_cycle, speed_cycle)
     method[todo] = np.where(
         by_distance,
         CYCLE_METHODS.index("foot_distance"),
@@ -298,8 +339,8 @@ def detect_foot_strikes(gait: Gait) -> dict[str, NDArray[np.intp]]:
     The rule is step 1 of ``stride_and_cycle_batch`` (METHOD.md section 3: a strike is a frame
     where the foot's height reaches a local minimum while its speed is low).
     """
-    feet = to_components(gait.frames[None])[list(_FEET)]
-    foot_i, _, frame_i = _strikes(feet, gait.fps)
+    q = to_components(gait.frames[None])
+    foot_i, _, frame_i, _ = _strikes(q[list(_FEET)], gait.fps, _leg_length(q))
     return {"left": frame_i[foot_i == 0], "right": frame_i[foot_i == 1]}
 
 
