@@ -421,6 +421,9 @@ def _parse_motion(
     while body and not body[-1].strip():
         body.pop()
     motion: NDArray[np.float64] | None
+    if n_channels == 0:
+        # A hierarchy without channels has empty frame lines, which cannot be counted.
+        return np.zeros((n_frames, 0))
     if not any(line.strip() for line in body):
         motion = np.zeros((0, n_channels))
     else:

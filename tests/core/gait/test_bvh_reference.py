@@ -24,11 +24,6 @@ from scipy.spatial.transform import Rotation
 from service.core.gait.bvh import POSITION_CHANNELS, BvhMotion, read_bvh
 from tests.conftest import SHARED_DATA
 
-with warnings.catch_warnings():
-    # PyGLM announces a future rename of its import; bvhio still uses "import glm".
-    warnings.simplefilter("ignore", PendingDeprecationWarning)
-    import bvhio
-
 BVH_FILES = sorted(SHARED_DATA.rglob("*.bvh")) if SHARED_DATA.is_dir() else []
 SAMPLED_FRAMES = 60
 
@@ -48,6 +43,11 @@ def _sampled_copy(path: Path, tmp_path: Path, n: int) -> tuple[Path, np.ndarray]
 
 @pytest.mark.parametrize("path", BVH_FILES, ids=lambda p: p.name)
 def test_world_positions_match_bvhio(path: Path, tmp_path: Path, shared_data: Path) -> None:
+    with warnings.catch_warnings():
+        # PyGLM announces a future rename of its import; bvhio still uses "import glm".
+        warnings.simplefilter("ignore", PendingDeprecationWarning)
+        import bvhio
+
     motion = read_bvh(path)
     copy, index = _sampled_copy(path, tmp_path, SAMPLED_FRAMES)
     root = bvhio.readAsHierarchy(str(copy))
