@@ -1,0 +1,152 @@
+"""``demeanor simulate`` against a real ``demeanor serve`` subprocess with the demo study.
+
+One server (SQLite file, a free port on 127.0.0.1) for the module; afterwards the database and
+the HTTP export must hold every acknowledged answer exactly once.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import io
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from sqlalchemy import select
+
+from service.accounts import create_user, issue_token
+from service.cli import main
+from service.db.engine import make_engine, make_sessionmaker, session_scope
+from service.db.models.study import Answer, Participant, ParticipantStatus, Trial
+from service.simulation.crowd import CrowdConfig, CrowdReport, run_crowd
+from service.simulation.local_server import LocalServer
+
+# Starting a real server and seeding the 179-gait demo study takes several seconds.
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalServer]:
+    folder = tmp_path_factory.mktemp("crowd")
+    url = f"sqlite:///{folder / 'crowd.db'}"
+    with LocalServer(url, folder, extra_env={"DEMEANOR_EMBEDDED_WORKER": "false"}) as running:
+        yield running
+
+
+@pytest.fixture(scope="module")
+def crowd(server: LocalServer) -> CrowdReport:
+    config = CrowdConfig(urls=(server.url,), study="demo", participants=8, concurrency=4, seed=3)
+    return asyncio.run(run_crowd(config))
+
+
+def _stored(server: LocalServer, run_id: str) -> list[tuple[str, int, int, dict[str, int], str]]:
+    """(worker_id, trial_id, stimulus_id, ratings, status) of this run's stored answers."""
+    engine = make_engine(server.database_url)
+    try:
+        with session_scope(make_sessionmaker(engine), write=False) as session:
+            rows = session.execute(
+                select(Participant.worker_id, Answer.trial_id, Trial.stimulus_id, Answer.ratings,
+                       Participant.status)
+                .join(Participant, Participant.id == Answer.participant_id)
+                .join(Trial, Trial.id == Answer.trial_id)
+                .where(Participant.worker_id.like(f"sim-{run_id}-%"))
+            ).all()
+            return [(w, t, s, dict(r), st) for w, t, s, r, st in rows]
+    finally:
+        engine.dispose()
+
+
+def test_every_participant_completes_without_failures(crowd: CrowdReport) -> None:
+    assert crowd.failures == {}
+    assert crowd.sessions_started == crowd.sessions_completed == 8
+    assert crowd.answers_sent == crowd.answers_acknowledged > 0
+    assert crowd.attention_checks == 8  # the demo study has one check per participant
+    assert len(crowd.completion_codes) == 1
+
+
+def test_every_acknowledged_answer_is_stored_exactly_once(
+    server: LocalServer, crowd: CrowdReport
+) -> None:
+    stored = _stored(server, crowd.run_id)
+    assert len(stored) == crowd.answers_acknowledged
+    keys = [(worker, trial) for worker, trial, _, _, _ in stored]
+    assert len(set(keys)) == len(keys)
+    assert {key: ratings for key, (_, _, _, ratings, _) in zip(keys, stored, strict=True)} == (
+        crowd.acknowledged
+    )
+    assert {status for *_, status in stored} == {ParticipantStatus.COMPLETED.value}
+
+
+def test_answers_follow_the_latent_dominance(server: LocalServer, crowd: CrowdReport) -> None:
+    """Rating answers carry the gait's latent dominance: a classifier has something to learn."""
+    d, signed = [], []
+    for _, _, stimulus_id, ratings, _ in _stored(server, crowd.run_id):
+        url = f"{server.url}/api/v1/stimuli/{stimulus_id}.json"
+        if ratings == {"submissive": 4, "withdrawn": 4, "dominant": 4, "confident": 4}:
+            continue  # most likely the attention check ("choose 'Agree' for every item")
+        d.append(crowd.dominance[url])
+        signed.append(ratings["dominant"] + ratings["confident"] - ratings["submissive"]
+                      - ratings["withdrawn"])
+    assert len(d) >= 40
+    assert np.corrcoef(d, signed)[0, 1] > 0.7
+
+
+def test_the_http_export_holds_the_same_answers(server: LocalServer, crowd: CrowdReport) -> None:
+    engine = make_engine(server.database_url)
+    try:
+        with session_scope(make_sessionmaker(engine)) as session:
+            create_user(session, "crowd-check@example.org", "a long enough password")
+            token = issue_token(session, "crowd-check@example.org").token
+    finally:
+        engine.dispose()
+    response = httpx.get(f"{server.url}/api/v1/studies/demo/export/responses.csv",
+                         headers={"Authorization": f"Bearer {token}"}, timeout=30)
+    assert response.status_code == 200
+    rows = [r for r in csv.DictReader(io.StringIO(response.text))
+            if r["worker_id"].startswith(f"sim-{crowd.run_id}-")]
+    assert len(rows) == 4 * crowd.answers_acknowledged
+    exported = {(r["worker_id"], int(r["trial_id"]), r["item"]): int(r["rating"]) for r in rows}
+    expected = {(w, t, item): v for (w, t), ratings in crowd.acknowledged.items()
+                for item, v in ratings.items()}
+    assert exported == expected
+
+
+def test_cli_summary_and_exit_code(server: LocalServer, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["simulate", "--url", server.url, "--study", "demo", "--participants", "2",
+                 "--concurrency", "2", "--seed", "9"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "failures: none" in out
+    figures = json.loads(out.strip().splitlines()[-1])
+    assert figures["sessions_completed"] == 2
+    assert figures["answers_acknowledged"] == figures["answers_sent"] > 0
+
+
+def test_cli_fails_visibly_for_an_unknown_study(
+    server: LocalServer, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = main(["simulate", "--url", server.url, "--study", "no-such-study",
+                 "--participants", "2"])
+    assert code == 1
+    assert "session:404 x2" in capsys.readouterr().out
+
+
+def test_cli_refuses_a_remote_host(capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["simulate", "--url", "http://example.org:8000", "--study", "demo",
+                 "--participants", "1"])
+    assert code == 2
+    assert "not a loopback address" in capsys.readouterr().err
+
+
+def test_server_is_stopped_by_pid(tmp_path: Path) -> None:
+    with LocalServer(f"sqlite:///{tmp_path / 'stop.db'}", tmp_path, demo=False) as running:
+        assert httpx.get(f"{running.url}/healthz", timeout=5).status_code == 200
+        process: Any = running.process
+    assert process.poll() is not None
+    with pytest.raises(httpx.TransportError):
+        httpx.get(f"{running.url}/healthz", timeout=2)
