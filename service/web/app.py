@@ -13,6 +13,7 @@ from fastapi import FastAPI
 
 from service.config import Settings, get_settings
 from service.db.engine import make_engine, make_sessionmaker
+from service.jobs.embedded import start_jobs
 from service.web.auth import bootstrap_admin, install_sessions
 from service.web.error_handlers import install_error_handlers
 
@@ -29,9 +30,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.engine = engine
         app.state.sessionmaker = make_sessionmaker(engine)
         bootstrap_admin(app.state.sessionmaker, settings)
+        jobs = start_jobs(app.state, settings)  # G: job system (+ embedded worker)
         try:
             yield
         finally:
+            jobs.stop()  # G
             engine.dispose()
 
     app = FastAPI(
