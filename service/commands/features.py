@@ -1,0 +1,158 @@
+"""``demeanor features PATH... [--format json|csv] [--skeleton ...] [--units ...]``.
+
+Prints the 29 gait features of METHOD.md section 3 for each gait file (folders are expanded to
+their .bvh, .npy, .json and .csv files, sorted). JSON: a list of
+``{"file", "fps", "frames", "features": {NAME: value}}``; CSV: ``file,fps,frames`` and the 29
+feature columns, text cells neutralised against spreadsheet formulas. No database is needed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import IO, Any
+
+from service.core.gait.cleanup import CleanupOptions
+from service.core.gait.features import FEATURE_NAMES, compute_features_many
+from service.core.gait.gait import Gait
+from service.core.gait.loading import expand_gait_paths, load_gait
+from service.csv_safety import write_csv
+
+__all__ = ["features_rows", "register", "run"]
+
+
+def _units(text: str) -> str | float:
+    """``auto``/``m``/``cm``/``in``/... stay names; a number is metres per unit."""
+    try:
+        factor = float(text)
+    except ValueError:
+        return text
+    if not factor > 0 or factor == float("inf"):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: a factor must be a positive, finite number of metres per unit"
+        )
+    return factor
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive, finite number")
+    return value
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "features",
+        help="print the 29 gait features of each gait file",
+        description=(
+            "Compute the paper's 29 gait features (METHOD.md section 3) of each gait: BVH files, "
+            "joint arrays (.npy, .json, .csv) or folders of them."
+        ),
+    )
+    parser.add_argument("paths", nargs="+", metavar="PATH", help="gait files or folders")
+    parser.add_argument("--format", choices=("json", "csv"), default="json")
+    parser.add_argument(
+        "--skeleton",
+        default="auto",
+        metavar="auto|NAME",
+        help="BVH joint mapping: auto (default) or a preset name",
+    )
+    parser.add_argument(
+        "--units",
+        type=_units,
+        default="auto",
+        metavar="auto|m|cm|in|FACTOR",
+        help="source units, or metres per unit (default auto)",
+    )
+    parser.add_argument(
+        "--fps", type=_positive, default=None, help="frame rate of joint arrays without one"
+    )
+    parser.add_argument(
+        "--drop-tpose", action="store_true", help="clean-up: drop leading T-pose frames"
+    )
+    parser.add_argument(
+        "--trim-straight",
+        action="store_true",
+        help="clean-up: keep only the longest straight walking stretch",
+    )
+    parser.add_argument(
+        "--smooth",
+        type=_positive,
+        default=None,
+        metavar="SECONDS",
+        help="clean-up: smooth positions over this window before differentiating",
+    )
+    parser.add_argument("-o", "--output", type=Path, default=None, help="write to FILE")
+    parser.set_defaults(func=run)
+
+
+def _load(file: Path, args: argparse.Namespace, cleanup: CleanupOptions | None) -> Gait:
+    options: dict[str, Any] = {"skeleton": args.skeleton, "units": args.units}
+    if cleanup is not None:
+        options["cleanup"] = cleanup
+    if args.fps is not None and file.suffix.lower() != ".bvh":
+        options["fps"] = args.fps
+    try:
+        return load_gait(file, **options)
+    except (ValueError, OSError) as exc:
+        message = str(exc)
+        if str(file) in message:
+            raise
+        raise type(exc)(f"{file}: {message}") from exc
+
+
+def features_rows(
+    paths: list[str], args: argparse.Namespace
+) -> list[tuple[str, Gait, dict[str, float]]]:
+    """(file, gait, features) for every gait file under ``paths``, in the expanded order."""
+    files = expand_gait_paths(paths)
+    if not files:
+        raise ValueError(f"no gait files (.bvh .npy .json .csv) found in {', '.join(paths)}")
+    cleanup = None
+    if args.drop_tpose or args.trim_straight or args.smooth is not None:
+        cleanup = CleanupOptions(
+            drop_tpose=args.drop_tpose,
+            trim_straight=args.trim_straight,
+            smooth_window_s=args.smooth,
+        )
+    gaits = [_load(file, args, cleanup) for file in files]
+    matrix = compute_features_many(gaits)
+    return [
+        (str(file), gait, dict(zip(FEATURE_NAMES, row.tolist(), strict=True)))
+        for file, gait, row in zip(files, gaits, matrix, strict=True)
+    ]
+
+
+def _write(out: IO[str], fmt: str, rows: list[tuple[str, Gait, dict[str, float]]]) -> None:
+    if fmt == "json":
+        payload = [
+            {"file": file, "fps": gait.fps, "frames": gait.n_frames, "features": features}
+            for file, gait, features in rows
+        ]
+        out.write(json.dumps(payload, indent=2, allow_nan=False) + "\n")
+        return
+    columns = ["file", "fps", "frames", *FEATURE_NAMES]
+    write_csv(
+        out,
+        columns,
+        (
+            {"file": file, "fps": gait.fps, "frames": gait.n_frames, **features}
+            for file, gait, features in rows
+        ),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    rows = features_rows(args.paths, args)
+    if args.output is None:
+        _write(sys.stdout, args.format, rows)
+    else:
+        with args.output.open("w", encoding="utf-8", newline="") as handle:
+            _write(handle, args.format, rows)
+    return 0
