@@ -179,9 +179,14 @@ def poses_at(
     if start_times is not None:
         clock = clock - _position(start_times, (n,), "start_times")
     k = frame_index(clock, bank.fps[index], bank.lengths[index]) + bank.offsets[index]
-    relative = bank.relative_frames[k]
+    poses: NDArray[np.float64] = bank.relative_frames[k]  # a fresh (N, 16, 3) array
     if headings is not None:
-        rotations = _rotation_about_y(_position(headings, (n,), "headings"))
-        relative = np.einsum("nij,nkj->nki", rotations, relative)
-    poses: NDArray[np.float64] = relative + roots[:, None, :]
+        # A turn about +y mixes only x and z: x' = c x + s z, z' = -s x + c z (the matrix of
+        # ``_rotation_about_y`` written out, several times faster than a batched matmul).
+        angle = _position(headings, (n,), "headings")
+        c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
+        x, z = poses[:, :, 0].copy(), poses[:, :, 2].copy()
+        poses[:, :, 0] = c * x + s * z
+        poses[:, :, 2] = c * z - s * x
+    poses += roots[:, None, :]
     return poses
