@@ -229,7 +229,7 @@ def _split_name(name: str) -> tuple[str | None, str]:
     ``"CC_Base_L_Calf"`` -> ("left", "calf"); ``"lhand"`` -> ("left", "hand").
     """
     base = name.rsplit(":", 1)[-1] if END_SITE_SUFFIX not in name else name
-    base = re.sub(r"^(CC_Base_|Bip\d*[ _]?|Character\d*_|Bone_)", "", base)
+    base = re.sub(r"^(CC_Base_|Bip\d+[ _]|Character\d*_|Bone_)", "", base)
     spaced = re.sub(r"([a-z0-9])([A-Z])", r"\1 \2", base)
     spaced = re.sub(r"([A-Z]+)([A-Z][a-z])", r"\1 \2", spaced)
     tokens = [t for t in re.split(r"[\s_.\-]+", spaced.lower()) if t]
@@ -314,13 +314,14 @@ def auto_joint_map(
     If a side has several candidate hands or feet, the one nearest the root in the hierarchy is
     taken (a wrist before a hand bone below it). The root is the lowest common ancestor of the
     two hips and the head (so a static container above the pelvis, like ``joint_Root`` or
-    ``RL_BoneRoot``, is skipped). Head = the first joint named head on the path up from the
-    root; neck = the joint nearest the root on that path whose part contains "neck"
+    ``RL_BoneRoot``, is skipped). Head = the joint named head nearest the root in the
+    hierarchy; neck = the joint nearest the root on that path whose part contains "neck"
     (``lowerneck`` before ``Neck`` in the CMU rig).
     Spine = among the joints strictly between root and neck, the one whose ratio
     ``|root - j| / (|root - j| + |j - neck|)`` in the rest pose is nearest 0.5 (METHOD.md asks
     for the mid back). Without a neck joint, the head joint becomes the neck and its End Site the
-    head (the PyMO stand-in).
+    head (the PyMO stand-in). A mapping that would use one source joint twice (an elbow hung
+    straight off the chest, say) is refused.
     """
     names = list(joint_names)
     n = len(names)
@@ -419,6 +420,15 @@ def auto_joint_map(
         return abs(lower / total - 0.5) if total > 0 else 1.0
 
     found["spine"] = min(torso, key=lambda i: (mid_ratio_error(i), i))
+    used: dict[int, list[str]] = {}
+    for joint in JOINT_NAMES:
+        used.setdefault(found[joint], []).append(joint)
+    shared = {names[i]: joints for i, joints in used.items() if len(joints) > 1}
+    if shared:
+        raise SkeletonMappingError(
+            f"the automatic mapping would use one source joint for several canonical joints "
+            f"({shared}); the skeleton is too coarse to map; pass an explicit joint map"
+        )
     return {joint: names[found[joint]] for joint in JOINT_NAMES}
 
 

@@ -234,3 +234,40 @@ def test_check_joint_map_messages() -> None:
         SkeletonMappingError, match=r"\{'head': 'zz'\}; the skeleton has \['a', 'b'\]"
     ):
         check_joint_map(full, names)
+
+
+def test_3ds_max_biped_names_with_spaces(shared_data: Path) -> None:
+    biped_parts = {
+        "joint_Root": "",
+        "Hips": "Pelvis",
+        "Chest": "Spine1",
+        "Shoulder": "Clavicle",
+        "LowerArm": "Forearm",
+        "UpperLeg": "Thigh",
+        "LowerLeg": "Calf",
+    }
+
+    def biped(name: str) -> str:
+        side = re.match(r"^(.+)_([LR])$", name)
+        part, prefix = (side.group(1), side.group(2) + " ") if side else (name, "")
+        return f"Bip01 {prefix}{biped_parts.get(part, part)}".rstrip()
+
+    motion = parse_bvh(_renamed(_read("bandai"), how=biped))
+    expected = {j: biped(n) for j, n in SKELETON_PRESETS["bandai"].joint_map.items()}
+    assert expected["left_elbow"] == "Bip01 L Forearm"
+    assert expected["root"] == "Bip01 Pelvis"
+    assert _auto(motion) == expected
+
+
+def test_a_coarse_skeleton_is_refused_rather_than_doubling_joints() -> None:
+    # The forearms hang straight off the chest, so "shoulder" would be the chest itself.
+    names = ["Hips", "Chest", "Neck", "Head"]
+    parents = [-1, 0, 1, 2]
+    rest = [[0, 0, 0], [0, 5, 0], [0, 10, 0], [0, 12, 0]]
+    for side, s in (("Left", 1), ("Right", -1)):
+        base = len(names)
+        names += [f"{side}ForeArm", f"{side}Hand", f"{side}UpLeg", f"{side}Leg", f"{side}Foot"]
+        parents += [1, base, 0, base + 2, base + 3]
+        rest += [[3 * s, 9, 0], [5 * s, 9, 0], [s, 0, 0], [s, -5, 0], [s, -10, 0]]
+    with pytest.raises(SkeletonMappingError, match=r"'Chest': \['spine', 'left_shoulder'"):
+        auto_joint_map(names, parents, np.array(rest, dtype=float))
