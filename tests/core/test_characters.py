@@ -239,3 +239,31 @@ def test_poses_at_refuses_bad_input():
         poses_at(bank, np.array([0, 0]), 0.0, np.array([[0.0, 0, 0], [0, 0, np.nan]]))
     with pytest.raises(ValueError, match="no gaits given"):
         GaitBank.from_gaits([])
+
+
+# --- real motion capture -----------------------------------------------------------------------
+
+
+def test_walking_speed_orders_real_cmu_walks_and_max_speed_uses_it(shared_data):
+    from service.core.gait.cleanup import CleanupOptions
+    from service.core.gait.loading import load_gait
+
+    # CMU subject 7: 07_04 "slow walk", 07_01 "walk", 07_12 "brisk walk" (iClone retargets;
+    # frame 0 of 07_04 and 07_12 is a T-pose away from the walk, hence drop_tpose).
+    speeds = {}
+    candidates = []
+    for name in ("007_04", "007_01", "007_12"):
+        gait = load_gait(
+            shared_data / "cmu_iclone" / f"{name}.bvh", cleanup=CleanupOptions(drop_tpose=True)
+        )
+        candidates.append(CandidateGait(id=name, level5="N", fps=gait.fps, frames=gait.frames))
+        speeds[name] = candidates[-1].walking_speed
+    assert speeds["007_04"] < speeds["007_01"] < speeds["007_12"]
+    assert speeds["007_04"] > 0.5 and speeds["007_12"] < 3.0  # human walking speeds, m/s
+    limit = (speeds["007_04"] + speeds["007_01"]) / 2
+    assert {
+        choose_character_gait(candidates, "N", max_speed=limit, seed=s).id for s in range(10)
+    } == {"007_04"}
+    pose = pose_at(candidates[1].frames, candidates[1].fps, 0.5, (1.0, 0.9, 2.0))
+    np.testing.assert_array_equal(pose[0], [1.0, 0.9, 2.0])
+    assert pose[3, 1] > pose[0, 1] > pose[12, 1]  # head above the pelvis above the left foot
