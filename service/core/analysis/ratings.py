@@ -42,7 +42,7 @@ OPTIONAL_COLUMNS: tuple[str, ...] = (
     "answered_at",
 )
 
-CHUNK_ROWS = 65_536
+CHUNK_ROWS = 32_768
 
 # Fast lookups for the common spellings; anything else goes through the slow, explaining path.
 # (True hashes like 1, so a bool would pass this lookup: bools are rejected before it.)
@@ -428,7 +428,6 @@ class RowsReader:
         self._parts: dict[str, list[NDArray[Any]]] = {
             name: [] for name in ("participant", "gait", "item", "rating", *OPTIONAL_COLUMNS)
         }
-        self._time_memo: dict[object, float] = {}
 
     def add(self, columns: Mapping[str, Sequence[object]], label: Callable[[int], str]) -> None:
         """Add one chunk: ``columns[name][i]`` is row i's value, ``label(i)`` names row i."""
@@ -460,7 +459,12 @@ class RowsReader:
             extras["watched_ms"] = _floats(columns["watched_ms"], label, "watched_ms")
         if "answered_at" in columns:
             extras["answered_at"] = _timestamps(
-                columns["answered_at"], label, "answered_at", self._time_memo
+                # The answers of a trial are adjacent rows sharing one timestamp; a memo per
+                # chunk catches those repeats without growing with the whole file.
+                columns["answered_at"],
+                label,
+                "answered_at",
+                {},
             )
         if self.form == "long":
             items = self._items(columns["item"], label)

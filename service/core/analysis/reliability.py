@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import sparse
 
 from service.core.analysis.items import ITEMS, SCALE_RANGE
 
@@ -14,6 +15,8 @@ __all__ = ["SplitHalfResult", "half_errors", "pearson", "spearman_brown", "split
 N_ITEMS = len(ITEMS)
 # Fewer gaits than this in both halves leave a split-half correlation meaningless.
 MIN_GAITS_FOR_CORRELATION = 3
+# Splits evaluated per sparse product; bounds the dense participants x batch matrix.
+SPLIT_BATCH = 16
 
 
 def spearman_brown(r: ArrayLike) -> NDArray[np.float64]:
@@ -179,29 +182,32 @@ def split_half(
     cell = gait * N_ITEMS + item
     size = n_gaits * N_ITEMS
     values = rating.astype(np.float64)
-    counts = np.bincount(cell, minlength=size).astype(np.float64)
-    sums = np.bincount(cell, weights=values, minlength=size).astype(np.float64, copy=False)
+    # Cell x participant matrices of answer sums and counts: the halves' totals of a batch of
+    # splits are then one sparse-times-dense product each (nnz x batch multiply-adds in C),
+    # instead of a pass over every answer per split.
+    by_sum = sparse.csr_matrix((values, (cell, dense)), shape=(size, n_people))
+    by_count = sparse.csr_matrix((np.ones_like(values), (cell, dense)), shape=(size, n_people))
+    counts = np.asarray(by_count.sum(axis=1)).ravel()
+    sums = np.asarray(by_sum.sum(axis=1)).ravel()
     rng = np.random.default_rng(seed)
     errors = np.empty((splits, N_ITEMS))
     correlations = np.empty((splits, N_ITEMS))
     half = n_people // 2
-    in_first = np.empty(n_people, dtype=np.float64)
-    for k in range(splits):
-        order = rng.permutation(n_people)
-        in_first[order[:half]] = 1.0
-        in_first[order[half:]] = 0.0
-        weight = in_first[dense]
-        counts1 = np.bincount(cell, weights=weight, minlength=size).astype(np.float64, copy=False)
-        sums1 = np.bincount(cell, weights=values * weight, minlength=size).astype(
-            np.float64, copy=False
-        )
-        # Integer-valued sums below 2^53 subtract exactly, so half 2 needs no second pass.
-        errors[k], correlations[k] = half_errors(
-            counts1.reshape(n_gaits, N_ITEMS),
-            sums1.reshape(n_gaits, N_ITEMS),
-            (counts - counts1).reshape(n_gaits, N_ITEMS),
-            (sums - sums1).reshape(n_gaits, N_ITEMS),
-        )
+    for begin in range(0, splits, SPLIT_BATCH):
+        batch = min(SPLIT_BATCH, splits - begin)
+        in_first = np.zeros((n_people, batch))
+        for b in range(batch):
+            in_first[rng.permutation(n_people)[:half], b] = 1.0
+        counts1 = np.asarray(by_count @ in_first)
+        sums1 = np.asarray(by_sum @ in_first)
+        for b in range(batch):
+            # Integer-valued sums below 2^53 subtract exactly, so half 2 needs no second pass.
+            errors[begin + b], correlations[begin + b] = half_errors(
+                counts1[:, b].reshape(n_gaits, N_ITEMS),
+                sums1[:, b].reshape(n_gaits, N_ITEMS),
+                (counts - counts1[:, b]).reshape(n_gaits, N_ITEMS),
+                (sums - sums1[:, b]).reshape(n_gaits, N_ITEMS),
+            )
     percent = 100.0 * errors / SCALE_RANGE
     return SplitHalfResult(
         n_splits=splits,

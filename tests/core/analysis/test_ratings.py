@@ -216,7 +216,7 @@ def test_table_validates_arrays() -> None:
 
 def test_large_input_spans_several_chunks() -> None:
     rng = np.random.default_rng(3)
-    n = 70_000 * 2  # more than two chunks of 65,536 rows
+    n = 70_000  # more than two chunks of 32,768 rows
     participants = rng.integers(0, 500, n)
     gaits = rng.integers(0, 40, n)
     items = rng.integers(0, 4, n)
