@@ -28,6 +28,7 @@ __all__ = [
     "BvhMotion",
     "BvhParseError",
     "axis_rotations",
+    "nominal_fps",
     "parse_bvh",
     "read_bvh",
 ]
@@ -75,7 +76,9 @@ class BvhMotion:
 
     @property
     def fps(self) -> float:
-        return 1.0 / self.frame_time
+        """The capture rate, ``1 / frame_time``, snapped to a whole number when that is within
+        the precision the file writes ``Frame Time`` with (see ``nominal_fps``)."""
+        return nominal_fps(self.frame_time)
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -173,6 +176,22 @@ class BvhMotion:
         if not wanted:
             return np.zeros((n_frames, 0, 3))
         return np.stack([positions[i] for i in wanted], axis=1)
+
+
+def nominal_fps(frame_time: float, *, tolerance: float = 1e-4) -> float:
+    """Frames per second from a BVH ``Frame Time``, snapped to an integer rate when close.
+
+    Notes
+    -----
+    Exporters print the frame time with about six significant digits, so a 60 fps take says
+    ``0.016667`` (59.9988 fps) and a 120 fps take ``.0083333`` (120.0005 fps). When
+    ``|1/frame_time - round(1/frame_time)| <= tolerance * 1/frame_time`` (1e-4: well above the
+    rounding of six digits, well below any real difference between capture rates) the integer
+    rate is returned; otherwise ``1 / frame_time`` as it is.
+    """
+    exact = 1.0 / frame_time
+    whole = float(round(exact))
+    return whole if whole > 0 and abs(exact - whole) <= tolerance * exact else exact
 
 
 def axis_rotations(axis: int, degrees: NDArray[np.float64]) -> NDArray[np.float64]:

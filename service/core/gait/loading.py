@@ -16,7 +16,13 @@ import numpy as np
 from service.core.gait.arrays import ARRAY_SUFFIXES, read_joint_array
 from service.core.gait.bvh import BvhMotion, read_bvh
 from service.core.gait.cleanup import CleanupOptions, apply_cleanup
-from service.core.gait.gait import JOINT_INDEX, JOINT_NAMES, Gait, GaitValidationError
+from service.core.gait.gait import (
+    JOINT_INDEX,
+    JOINT_NAMES,
+    MIN_FRAMES,
+    Gait,
+    GaitValidationError,
+)
 from service.core.gait.skeleton import (
     SKELETON_PRESETS,
     SkeletonMappingError,
@@ -166,6 +172,11 @@ def gait_from_bvh(
     See ``load_gait`` for the parameters. The unit rule recorded in the metadata is one of
     ``"given: cm"``, ``"preset <name>: <unit> (<f> m/unit)"`` or the ``detect_units`` rule.
     """
+    if motion.n_frames < MIN_FRAMES:
+        raise GaitValidationError(
+            f"{source or 'BVH'}: the motion has {motion.n_frames} frame(s); expected at least "
+            f"{MIN_FRAMES}"
+        )
     names = motion.joint_names
     preset_name: str
     cgspeed = False
@@ -210,6 +221,7 @@ def gait_from_bvh(
         "metres_per_unit": unit.metres_per_unit,
         "unit_rule": unit.rule,
         "source_frames": motion.n_frames,
+        "frame_time_s": motion.frame_time,
         "joint_map": dict(joint_map),
     }
     if cleanup is not None and cleanup.any:

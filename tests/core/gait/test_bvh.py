@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.core.gait.bvh import BvhParseError, axis_rotations, parse_bvh, read_bvh
+from service.core.gait.bvh import BvhParseError, axis_rotations, nominal_fps, parse_bvh, read_bvh
 
 TWO_JOINTS = """HIERARCHY
 ROOT Hips
@@ -189,3 +189,21 @@ def test_motion_is_read_only_and_subsets_match() -> None:
     )
     with pytest.raises(KeyError, match="no joint named 'Neck'"):
         motion.world_positions(["Neck"])
+
+
+@pytest.mark.parametrize(
+    ("frame_time", "fps"),
+    [
+        (0.016667, 60.0),
+        (0.0083333, 120.0),
+        (0.008333, 120.0),
+        (0.0333333, 30.0),
+        (0.04, 25.0),
+        (0.011, 1 / 0.011),  # 90.909 fps is not near a whole rate: kept as is
+        (1 / 29.97, 29.97),  # NTSC rate kept
+    ],
+)
+def test_nominal_fps_snaps_only_printing_precision(frame_time: float, fps: float) -> None:
+    assert nominal_fps(frame_time) == pytest.approx(fps, rel=1e-12)
+    text = TWO_JOINTS.replace("Frame Time: 0.04", f"Frame Time: {frame_time!r}")
+    assert parse_bvh(text).fps == pytest.approx(fps, rel=1e-12)

@@ -287,3 +287,19 @@ def test_a_byte_order_mark_is_accepted(shared_data: Path, tmp_path: Path) -> Non
     path = tmp_path / "bom.bvh"
     path.write_bytes(b"\xef\xbb\xbf" + source.read_bytes())
     np.testing.assert_array_equal(load_gait(path).frames, load_gait(source).frames)
+
+
+def test_a_bvh_with_one_frame_is_refused(shared_data: Path, tmp_path: Path) -> None:
+    text = (shared_data / "pymo_demo" / "AV_8Walk_Meredith_HVHA_Rep1.bvh").read_text()
+    head, motion = text.split("Frames:", 1)
+    lines = motion.splitlines()
+    path = tmp_path / "one.bvh"
+    path.write_text(head + "Frames: 1\n" + lines[1] + "\n" + lines[2] + "\n")
+    with pytest.raises(GaitValidationError, match=r"one\.bvh: the motion has 1 frame\(s\)"):
+        load_gait(path)
+
+
+def test_bvh_fps_is_the_nominal_rate(shared_data: Path) -> None:
+    gait = load_gait(shared_data / "cmu_iclone" / "007_12.bvh")
+    assert gait.fps == 60.0
+    assert gait.metadata["frame_time_s"] == pytest.approx(0.016667)
