@@ -20,6 +20,7 @@ import urllib.error
 import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -138,3 +139,17 @@ def browser() -> Iterator[Any]:
             yield instance
         finally:
             instance.close()
+
+
+PAGE_CLOCK_START = datetime(2026, 12, 12, 12, 0, 0, tzinfo=UTC)
+
+
+def install_paused_clock(page: Any) -> None:
+    """Give ``page`` a fake clock that moves only when the test says (``page.clock.run_for``).
+
+    Timers, ``requestAnimationFrame`` and ``performance.now`` follow it, so the player's
+    elapsed-time pacing and the retry backoff run exactly as written, however loaded the
+    machine is. It survives reloads.
+    """
+    page.clock.install(time=PAGE_CLOCK_START)
+    page.clock.pause_at(PAGE_CLOCK_START + timedelta(seconds=1))

@@ -12,6 +12,7 @@ import pytest
 
 from service.core.gait.gait import JOINT_INDEX
 from service.web.templating import STATIC_DIR
+from tests.browser.conftest import install_paused_clock
 
 pytestmark = pytest.mark.browser
 
@@ -124,7 +125,7 @@ def _start_player(page: Any, frames: np.ndarray, fps: float) -> None:
 
 
 def test_one_viewing_lasts_the_clip_whatever_the_refresh_rate(page: Any) -> None:
-    page.clock.install()
+    install_paused_clock(page)
     page.reload()
     page.set_content('<canvas id="c" width="320" height="240"></canvas>')
     page.add_script_tag(content=PLAYER_JS.read_text())
@@ -143,7 +144,7 @@ def test_one_viewing_lasts_the_clip_whatever_the_refresh_rate(page: Any) -> None
 
 
 def test_frames_the_screen_cannot_show_count_as_dropped(page: Any) -> None:
-    page.clock.install()
+    install_paused_clock(page)
     page.reload()
     page.set_content('<canvas id="c" width="320" height="240"></canvas>')
     page.add_script_tag(content=PLAYER_JS.read_text())
