@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.stats import chisquare
 
 from service.core.characters import (
@@ -267,3 +270,38 @@ def test_walking_speed_orders_real_cmu_walks_and_max_speed_uses_it(shared_data):
     pose = pose_at(candidates[1].frames, candidates[1].fps, 0.5, (1.0, 0.9, 2.0))
     np.testing.assert_array_equal(pose[0], [1.0, 0.9, 2.0])
     assert pose[3, 1] > pose[0, 1] > pose[12, 1]  # head above the pelvis above the left foot
+
+
+# --- properties ------------------------------------------------------------------------------
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    t=st.floats(min_value=-1e4, max_value=1e4, allow_nan=False),
+    fps=st.floats(min_value=1.0, max_value=1000.0),
+    n_frames=st.integers(min_value=2, max_value=5000),
+)
+def test_frame_index_matches_the_formula_in_plain_python(t, fps, n_frames):
+    assert frame_index(t, fps, n_frames) == math.floor(t * fps) % n_frames
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40), t=st.floats(0, 100))
+def test_poses_put_the_root_on_its_position_and_turn_rigidly(seed, n, t):
+    rng = np.random.default_rng(seed)
+    gaits = [(rng.normal(size=(int(rng.integers(2, 30)), 16, 3)), 30.0) for _ in range(3)]
+    bank = GaitBank.from_gaits(gaits)
+    index = rng.integers(3, size=n)
+    roots = rng.normal(scale=10, size=(n, 3))
+    headings = rng.uniform(-np.pi, np.pi, size=n)
+    straight = poses_at(bank, index, t, roots)
+    turned = poses_at(bank, index, t, roots, headings=headings)
+    np.testing.assert_array_equal(straight[:, 0], roots)
+    np.testing.assert_allclose(turned[:, 0], roots, atol=1e-12)
+    # A turn about the vertical keeps heights and each joint's distance from the root.
+    np.testing.assert_allclose(turned[:, :, 1], straight[:, :, 1], atol=1e-12)
+    np.testing.assert_allclose(
+        np.linalg.norm(turned - roots[:, None], axis=2),
+        np.linalg.norm(straight - roots[:, None], axis=2),
+        atol=1e-9,
+    )
