@@ -1,0 +1,155 @@
+"""``demeanor classify PATH... [--format json|csv]``: dominance levels with the active model.
+
+Offline: reads the active model version from the database (no server needed) and classifies
+each gait file (BVH, joint arrays, or folders of them), read by the same importer as
+``demeanor import`` and featurised as in ``demeanor features``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+__all__ = ["classify_rows", "register", "run"]
+
+_LEVELS = ("HS", "S", "N", "D", "HD")
+CSV_COLUMNS = (
+    "file",
+    "level",
+    "level3",
+    *(f"p_{level}" for level in _LEVELS),
+    "score",
+    "model_id",
+)
+
+
+def _units(text: str) -> str | float:
+    try:
+        factor = float(text)
+    except ValueError:
+        return text
+    if not 0 < factor < float("inf"):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: a factor must be a positive, finite number of metres per unit"
+        )
+    return factor
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive, finite number")
+    return value
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "classify",
+        help="predict the dominance level of each gait with the active model",
+        description=(
+            "Classify gait files (BVH, .npy, .json, .csv, or folders of them) with the active "
+            "model version of the database: the five-level and three-level dominance, the "
+            "probability of each level and the continuous score."
+        ),
+    )
+    parser.add_argument("paths", nargs="+", metavar="PATH", help="gait files or folders")
+    parser.add_argument("--format", choices=("json", "csv"), default="json")
+    parser.add_argument(
+        "--skeleton",
+        default="auto",
+        metavar="auto|NAME",
+        help="BVH joint mapping: auto (default) or a preset name",
+    )
+    parser.add_argument(
+        "--units",
+        type=_units,
+        default="auto",
+        metavar="auto|m|cm|in|FACTOR",
+        help="source units, or metres per unit (default auto)",
+    )
+    parser.add_argument(
+        "--fps", type=_positive, default=None, help="frame rate of joint arrays without one"
+    )
+    parser.add_argument(
+        "--drop-tpose", action="store_true", help="clean-up: drop leading T-pose frames"
+    )
+    parser.add_argument(
+        "--trim-straight",
+        action="store_true",
+        help="clean-up: keep only the longest straight walking stretch",
+    )
+    parser.add_argument(
+        "--smooth",
+        type=_positive,
+        default=None,
+        metavar="SECONDS",
+        help="clean-up: smooth positions over this window",
+    )
+    parser.add_argument("-o", "--output", type=Path, default=None, help="write to FILE")
+    parser.set_defaults(func=run)
+
+
+def classify_rows(paths: list[str], args: argparse.Namespace) -> list[dict[str, Any]]:
+    """One answer per gait file (the /classify answer plus ``file``), in the expanded order."""
+    from service.commands.features import features_rows
+    from service.config import get_settings
+    from service.core.gait.features import FEATURE_NAMES
+    from service.db.engine import make_engine, make_sessionmaker
+    from service.modeling.serving import ActiveModelCache
+
+    engine = make_engine(get_settings().database_url)
+    try:
+        model = ActiveModelCache(make_sessionmaker(engine)).get()
+    finally:
+        engine.dispose()
+    rows = features_rows(paths, args)
+    matrix = np.array([[features[name] for name in FEATURE_NAMES] for _, _, features in rows])
+    answers = model.classify_features(matrix)
+    info = model.info()
+    return [
+        {"file": file, **answer, "model": info}
+        for (file, _, _), answer in zip(rows, answers, strict=True)
+    ]
+
+
+def _write(out: IO[str], fmt: str, answers: list[dict[str, Any]]) -> None:
+    if fmt == "json":
+        out.write(json.dumps(answers, indent=2, allow_nan=False) + "\n")
+        return
+    from service.csv_safety import write_csv
+
+    write_csv(
+        out,
+        CSV_COLUMNS,
+        (
+            {
+                "file": a["file"],
+                "level": a["level"],
+                "level3": a["level3"],
+                **{f"p_{level}": a["probabilities"][level] for level in _LEVELS},
+                "score": a["score"],
+                "model_id": a["model"]["id"],
+            }
+            for a in answers
+        ),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    answers = classify_rows(list(args.paths), args)
+    if args.output is None:
+        _write(sys.stdout, args.format, answers)
+        sys.stdout.flush()
+    else:
+        with args.output.open("w", encoding="utf-8", newline="") as out:
+            _write(out, args.format, answers)
+        print(f"wrote {len(answers)} classifications to {args.output}", file=sys.stderr)
+    return 0
