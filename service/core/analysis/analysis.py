@@ -278,7 +278,7 @@ def analyze(
                 "describes one gait only"
             )
 
-    n_participants = int(np.unique(participant).shape[0])
+    n_participants = int(np.count_nonzero(np.bincount(participant)))
     split: SplitHalfResult | None = None
     if n_participants < 2:
         warnings.append(

@@ -9,9 +9,31 @@ from numpy.typing import NDArray
 
 from service.core.analysis.items import ITEMS
 
-__all__ = ["GaitMeans", "cell_totals", "gait_means"]
+__all__ = ["GaitMeans", "cell_totals", "dense_codes", "distinct_sorted", "gait_means"]
 
 N_ITEMS = len(ITEMS)
+
+
+def distinct_sorted(codes: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The distinct values of ``codes``, sorted.
+
+    ``np.sort`` plus a neighbour comparison; numpy 2.4's hash-based ``np.unique`` took seconds
+    on a million distinct integers here, this takes tens of milliseconds.
+    """
+    ordered = np.sort(codes)
+    if ordered.shape[0] < 2:
+        return ordered
+    keep = np.empty(ordered.shape[0], dtype=bool)
+    keep[0] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=keep[1:])
+    return ordered[keep]
+
+
+def dense_codes(codes: NDArray[np.int64], size: int) -> tuple[int, NDArray[np.int64]]:
+    """Renumber codes in 0..size-1 to 0..k-1 (k = how many occur), keeping their order."""
+    present = np.bincount(codes, minlength=size) > 0
+    renumber = np.cumsum(present) - 1
+    return int(present.sum()), renumber[codes]
 
 
 def cell_totals(
@@ -67,6 +89,6 @@ def gait_means(
     counts, sums = cell_totals(gait, item, rating, n_gaits)
     means = np.full_like(sums, np.nan)
     np.divide(sums, counts, out=means, where=counts > 0)
-    pairs = np.unique(participant * max(n_gaits, 1) + gait)
+    pairs = distinct_sorted(participant * max(n_gaits, 1) + gait)
     n_raters = np.bincount(pairs % max(n_gaits, 1), minlength=n_gaits).astype(np.int64)
     return GaitMeans(means=means, counts=counts, n_raters=n_raters)

@@ -9,6 +9,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import sparse
 
 from service.core.analysis.items import ITEMS, SCALE_RANGE
+from service.core.analysis.means import dense_codes
 
 __all__ = ["SplitHalfResult", "half_errors", "pearson", "spearman_brown", "split_half"]
 
@@ -175,8 +176,9 @@ def split_half(
     """
     if splits < 1:
         raise ValueError(f"splits is {splits}; expected at least 1")
-    people, dense = np.unique(participant, return_inverse=True)
-    n_people = int(people.shape[0])
+    n_people, dense = dense_codes(
+        participant, int(participant.max()) + 1 if participant.size else 0
+    )
     if n_people < 2:
         raise ValueError(f"split-half reliability needs at least 2 participants; got {n_people}")
     cell = gait * N_ITEMS + item
