@@ -30,8 +30,10 @@ _FEET: Final = (JOINT_INDEX["left_foot"], JOINT_INDEX["right_foot"])
 _HIPS: Final = (JOINT_INDEX["left_hip"], JOINT_INDEX["right_hip"])
 _ROOT: Final = JOINT_INDEX["root"]
 
-# A strike must be the lowest point of that foot within +-MIN_SEPARATION_S, so two strikes of
-# the same foot are at least this far apart (a human gait cycle is 0.8-1.6 s; running ~0.7 s).
+# A strike candidate is the lowest point of that foot within +-LOCAL_MIN_S (shorter than any
+# swing, so neighbouring stances do not compete even at a brisk 0.8 s cycle), and strikes of the
+# same foot are at least MIN_SEPARATION_S apart (a human gait cycle is 0.8-1.6 s).
+LOCAL_MIN_S: Final = 0.25
 MIN_SEPARATION_S: Final = 0.4
 # Height band, as fractions of the foot's typical height above the local ground (the 95th
 # percentile of height minus the lowest height within +-GROUND_WINDOW_S): a strike lies in the
@@ -161,7 +163,7 @@ def _strikes(
     # may begin with a foot already on its way down).
     swinging = (lift > LIFT_BAND * span) | ((speed > mean_speed) & ~near_ground)
 
-    half_window = max(1, int(np.ceil(MIN_SEPARATION_S * fps)))
+    half_window = max(1, int(np.ceil(LOCAL_MIN_S * fps)))
     size = min(2 * half_window + 1, 2 * n_frames + 1)
     local_min = height <= minimum_filter1d(height, size=size, axis=-1, mode="nearest")
     foot_i, gait_i, frame_i = np.nonzero(local_min & near_ground & slow)
@@ -176,7 +178,6 @@ def _strikes(
     lifts_before = np.where(new_group, 0, np.concatenate(([0], lifts[:-1])))
     valid = lifts > lifts_before
     foot_i, gait_i, lowest = foot_i[valid], gait_i[valid], frame_i[valid]
-
     # The strike's time is the landing: the first frame of the run of settled frames (on the
     # ground and at rest) that holds the lowest point. A flat stance with capture noise has its
     # lowest point anywhere in the stance; its landing is sharp.
@@ -187,6 +188,16 @@ def _strikes(
     landing = np.where(
         settled[foot_i, gait_i, lowest], run_start[foot_i, gait_i, lowest], lowest
     )
+    # Too soon after the previous strike of the same foot: a second dip of the same stance.
+    if landing.size > 1:
+        soon = np.zeros(landing.size, dtype=bool)
+        soon[1:] = (
+            (gait_i[1:] == gait_i[:-1])
+            & (foot_i[1:] == foot_i[:-1])
+            & (np.diff(landing) < MIN_SEPARATION_S * fps)
+        )
+        keep = ~soon
+        foot_i, gait_i, landing, lowest = foot_i[keep], gait_i[keep], landing[keep], lowest[keep]
     return foot_i, gait_i, landing, lowest
 
 
@@ -216,13 +227,14 @@ def stride_and_cycle_batch(
     METHOD.md section 3, features 28 and 29 (paper, Table 2: "stride length", "gait cycle time").
 
     1. **strikes.** A strike of a foot is a frame where its height is the lowest within
-       +-0.4 s, its height above the local ground (the lowest point within +-0.5 s) is in the
+       +-0.25 s, its height above the local ground (the lowest point within +-0.5 s) is in the
        lowest quarter of its typical value (95th percentile, at least 0.04 leg lengths), its
        speed within +-0.1 s drops to at most half the foot's mean speed, and the foot has
        swung since the previous candidate (lifted into the upper half, or faster than its mean
        speed off the ground).
        The strike's time k is its landing (the first frame of the settled run, on the ground
-       and at rest, holding the lowest point m). With strikes (k_0, m_0), (k_1, m_1), ... of one
+       and at rest, holding the lowest point m); a landing less than 0.4 s after the previous
+       one of the same foot is dropped. With strikes (k_0, m_0), (k_1, m_1), ... of one
        foot, stride = mean_i |p_xz[m_{i+1}] - p_xz[m_i]| and
        cycle = mean_i (k_{i+1} - k_i) / fps, pooled over the consecutive pairs of both feet.
     2. **foot_distance** (no foot has two strikes, e.g. a clip shorter than a cycle). The
