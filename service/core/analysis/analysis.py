@@ -18,7 +18,7 @@ from service.core.analysis.components import (
 )
 from service.core.analysis.exclusions import ExclusionReport, ExclusionRules, apply_exclusions
 from service.core.analysis.items import ITEMS, LEVELS3, LEVELS5, PAPER_WEIGHTS
-from service.core.analysis.means import gait_means
+from service.core.analysis.means import distinct_sorted, gait_means
 from service.core.analysis.ratings import RatingsTable
 from service.core.analysis.reliability import SplitHalfResult, split_half
 from service.core.analysis.scores import (
@@ -242,6 +242,14 @@ def analyze(
     gait = table.gait[keep]
     item = table.item[keep]
     rating = table.rating[keep]
+    repeated = int(rating.shape[0]) - int(
+        distinct_sorted((participant * table.n_gaits + gait) * len(ITEMS) + item).shape[0]
+    )
+    if repeated:
+        warnings.append(
+            f"{repeated} answer(s) repeat an item a participant already answered for the same "
+            "gait; every answer counts in the means (check the input for duplicated rows)"
+        )
     first = gait_means(participant, gait, item, rating, table.n_gaits)
     usable = _usable_gaits(table, first.means, first.counts, rated_at_all, warnings)
     n_usable = int(usable.sum())

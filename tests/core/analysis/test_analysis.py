@@ -240,3 +240,14 @@ def test_bad_arguments() -> None:
     with pytest.raises(ValueError, match="splits is 0"):
         analyze(table, splits=0)
     assert math.isnan(analyze(table, splits=1).split_half.error_percent_sd)  # type: ignore[union-attr]
+
+
+def test_repeated_answers_are_counted_and_flagged() -> None:
+    rows = trial("a", "g1", (1, 2, 5, 4)) + trial("a", "g2", (4, 4, 2, 1))
+    rows += trial("b", "g1", (2, 2, 4, 5)) + trial("b", "g2", (5, 4, 1, 1))
+    rows.append(dict(rows[0], rating=3))  # a answers submissive for g1 again: 1 then 3
+    obj = analyze(ratings_from_rows(rows), splits=2).to_json()
+    assert any(w.startswith("1 answer(s) repeat an item") for w in obj["warnings"])
+    g1 = next(g for g in obj["gaits"] if g["gait_id"] == "g1")
+    assert g1["means"]["submissive"] == pytest.approx((1 + 3 + 2) / 3)
+    assert g1["n_raters"] == 2
