@@ -123,7 +123,7 @@ class CVResult:
     Attributes
     ----------
     mean_accuracy : float
-        Mean over repeats of the repeat accuracy (equal to the mean of all fold accuracies).
+        Mean of all fold accuracies (equal to the mean of the repeat accuracies).
     sd_accuracy : float
         Standard deviation of the repeat accuracies (ddof=1; 0 for a single repeat).
     repeat_accuracies : ndarray, shape (n_repeats,)
@@ -300,8 +300,9 @@ def repeated_cv(
 
     fold_acc = np.empty((plan.n_repeats, k), dtype=np.float64)
     oof = np.empty((plan.n_repeats, codes.shape[0]), dtype=np.int16)
-    # The Gram matrices are ~180 x 180: BLAS threads only contend there (measured 5-15x
-    # slower on a busy 2-core machine), so BLAS runs single-threaded for the duration.
+    # Every matrix product here is tiny (at most n_gaits x n_gaits, for the gram engine): BLAS
+    # threads only contend (measured 5-15x slower on a busy 2-core machine), so BLAS runs
+    # single-threaded for the duration.
     with threadpool_limits(limits=1, user_api="blas"):
         if n_jobs == 1:
             outcomes = map(run_repeat, range(plan.n_repeats))
@@ -323,7 +324,8 @@ def repeated_cv(
     oof = data.display_of_fit[oof].astype(np.int16)
     confusion = confusion_counts(np.broadcast_to(data.display_codes, oof.shape), oof, n_labels)
     return CVResult(
-        mean_accuracy=float(repeat_acc.mean()),
+        # The mean over all folds, summed exactly as np.mean(cross_val_score(...)) sums them.
+        mean_accuracy=float(fold_acc.mean()),
         sd_accuracy=sd if math.isfinite(sd) else 0.0,
         repeat_accuracies=repeat_acc,
         fold_accuracies=fold_acc,

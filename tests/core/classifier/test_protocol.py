@@ -29,7 +29,7 @@ def test_fold_accuracies_equal_cross_val_score_exactly(level_table, scheme):
     result = repeated_cv(X, y, n_splits=10, n_repeats=3, random_state=7)
 
     np.testing.assert_array_equal(result.fold_accuracies.ravel(), expected)
-    assert result.mean_accuracy == pytest.approx(expected.mean(), abs=1e-15)
+    assert result.mean_accuracy == expected.mean()
     assert result.labels == (LEVELS5 if scheme == 5 else LEVELS3)
 
 
