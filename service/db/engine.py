@@ -11,6 +11,7 @@ repository).
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -33,6 +34,18 @@ _BEGIN_MODE = "demeanor_sqlite_begin"
 
 
 def _install_sqlite_hooks(engine: Engine) -> None:
+    # Writers of this process queue on a lock instead of SQLite's busy handler, which polls
+    # with sleeps of up to 100 ms and made 50 concurrent sign-ups take seconds. SQLite's own
+    # lock still serialises writers of other processes.
+    write_lock = threading.Lock()
+    holders: set[int] = set()
+
+    def release(connection: Connection) -> None:
+        key = id(connection.connection.dbapi_connection)
+        if key in holders:
+            holders.discard(key)
+            write_lock.release()
+
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_connection: Any, _record: Any) -> None:
         # Hand transaction control to SQLAlchemy (we emit BEGIN ourselves, below).
@@ -51,7 +64,37 @@ def _install_sqlite_hooks(engine: Engine) -> None:
         mode = connection.get_execution_options().get(_BEGIN_MODE, "DEFERRED")
         if mode not in ("DEFERRED", "IMMEDIATE"):
             raise ValueError(f"{_BEGIN_MODE}={mode!r}; allowed: 'DEFERRED' or 'IMMEDIATE'")
+        if mode == "IMMEDIATE":
+            # Bounded wait: a unit of work nested inside another in one thread must not hang
+            # forever; past the timeout SQLite's own busy handling takes over.
+            if write_lock.acquire(timeout=SQLITE_BUSY_TIMEOUT_MS / 1000):
+                holders.add(id(connection.connection.dbapi_connection))
+            try:
+                connection.exec_driver_sql("BEGIN IMMEDIATE")
+            except BaseException:
+                release(connection)
+                raise
+            return
         connection.exec_driver_sql(f"BEGIN {mode}")
+
+    @event.listens_for(engine, "commit")
+    def _on_commit(connection: Connection) -> None:
+        # Fired before COMMIT is sent: commit first, then let the next writer in.
+        try:
+            dbapi_connection = connection.connection.dbapi_connection
+            if dbapi_connection is not None:
+                dbapi_connection.commit()
+        finally:
+            release(connection)
+
+    @event.listens_for(engine, "rollback")
+    def _on_rollback(connection: Connection) -> None:
+        try:
+            dbapi_connection = connection.connection.dbapi_connection
+            if dbapi_connection is not None:
+                dbapi_connection.rollback()
+        finally:
+            release(connection)
 
 
 def make_engine(url: str, **kwargs: Any) -> Engine:
