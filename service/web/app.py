@@ -68,4 +68,6 @@ def _include_routers(app: FastAPI, settings: Settings) -> None:
     app.include_router(pages.router)
     from service.web.routes import classify  # G: /classify, /api/v1/classify, echo-size floor
     app.include_router(classify.router)
+    from service.web.routes import characters  # G: /api/v1/characters (Algorithm 1)
+    app.include_router(characters.router)
     # ---- END ROUTER LIST ----

@@ -6,7 +6,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from service.db.models.ml import AnalysisRun, GaitLabel, StimulusFeature
@@ -21,6 +21,7 @@ __all__ = [
     "add_gait_labels",
     "cached_features",
     "get_analysis_run",
+    "label_level_counts",
     "labelled_stimuli",
     "latest_analysis_run",
     "store_features",
@@ -223,3 +224,13 @@ def store_features(
         if sid not in present
     )
     session.flush()
+
+
+def label_level_counts(session: Session, run_id: int) -> dict[str, int]:
+    """How many gaits of the run carry each five-level label."""
+    rows = session.execute(
+        select(GaitLabel.level5, func.count(GaitLabel.id))
+        .where(GaitLabel.analysis_run_id == run_id)
+        .group_by(GaitLabel.level5)
+    )
+    return {str(level): int(count) for level, count in rows}
