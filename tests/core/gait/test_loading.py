@@ -303,3 +303,20 @@ def test_bvh_fps_is_the_nominal_rate(shared_data: Path) -> None:
     gait = load_gait(shared_data / "cmu_iclone" / "007_12.bvh")
     assert gait.fps == 60.0
     assert gait.metadata["frame_time_s"] == pytest.approx(0.016667)
+
+
+def test_metadata_is_plain_json(shared_data: Path, tmp_path: Path) -> None:
+    options = CleanupOptions(drop_tpose=True, trim_straight=True, smooth_window_s=0.1)
+    bvh = load_gait(shared_data / "cmu_iclone" / "007_04.bvh", cleanup=options)
+    decoded = json.loads(json.dumps(bvh.metadata))
+    assert decoded == bvh.metadata
+    assert decoded["cleanup"]["smooth_window_frames"] == 5
+    frames = np.zeros((60, 16, 3))
+    frames[:, :, 2] = np.arange(60)[:, None] * 0.04  # 1.2 m/s at 30 fps along +z
+    frames[:, JOINT_INDEX["head"], 1] = 1.6
+    path = tmp_path / "line.json"
+    path.write_text(json.dumps({"fps": 30, "joints": frames.tolist()}))
+    arrays = load_gait(path, cleanup=CleanupOptions(trim_straight=True))
+    assert json.loads(json.dumps(arrays.metadata)) == arrays.metadata
+    assert arrays.metadata["cleanup"]["kept"] == [0, 60]
+    assert arrays.metadata["skeleton"] == "canonical"
