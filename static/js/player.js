@@ -116,6 +116,10 @@
     this._raf = null;
     this.resize();
     this.draw(0);
+    var self = this;
+    // A rotated phone or a resized window keeps a sharp, fitted figure.
+    this._onResize = function () { self.resize(); self.draw(Math.max(self._lastFrame, 0)); };
+    global.addEventListener("resize", this._onResize);
   }
 
   Player.prototype.resize = function () {
@@ -206,6 +210,7 @@
       this._dropped += this.nFrames - 1 - Math.max(this._lastFrame, 0);
     }
     this.draw(this.nFrames - 1);
+    this._lastFrame = this.nFrames - 1;
     this.playing = false;
     this._watchedMs += durationMs;
     this.viewings += 1;
@@ -218,6 +223,7 @@
   /* Stop without counting a viewing (the trial is being left); keeps the watched time. */
   Player.prototype.stop = function () {
     if (this._raf !== null) global.cancelAnimationFrame(this._raf);
+    global.removeEventListener("resize", this._onResize);
     if (this.playing && this._startedAt !== null) {
       this._watchedMs += global.performance.now() - this._startedAt;
     }

@@ -106,6 +106,15 @@ def test_participant_journey_survives_reloads_and_a_lost_connection(
     page = context.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
+    # The Content-Security-Policy would report a blocked script, style or request here.
+    page.on(
+        "console",
+        lambda message: (
+            errors.append(message.text)
+            if message.type == "error" and "Content Security Policy" in message.text
+            else None
+        ),
+    )
     install_paused_clock(page)
     page.goto(f"{live_server.base_url}/s/demo")
 

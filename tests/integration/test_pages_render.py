@@ -116,6 +116,10 @@ def test_direct_entry_renders_the_journey(
     ]
     assert config["items"][0]["anchors"][0] == "Strongly disagree"
     assert 'src="/static/js/study.js"' in body
+    policy = response.headers["content-security-policy"]
+    assert "script-src 'self';" in policy
+    assert "frame-ancestors 'self' https://www.mturk.com https://workersandbox.mturk.com" in policy
+    assert response.headers["x-content-type-options"] == "nosniff"
 
 
 def test_hostile_study_texts_and_worker_ids_are_escaped(

@@ -39,12 +39,25 @@ GENDER_OPTIONS: tuple[tuple[str, str], ...] = (
     ("prefer_not_to_say", "Prefer not to say"),
 )
 # Pages are per participant and change as they go; never let a proxy or the browser cache them.
-_NO_STORE = {"Cache-Control": "no-store"}
+# The policy allows only this origin's scripts and styles (the page's data travels as inert
+# JSON, so no inline script is needed), lets MTurk frame the page (ExternalQuestion HITs run in
+# an iframe on mturk.com) and lets forms post only here or to MTurk's submit endpoint.
+_MTURK_ORIGINS = "https://www.mturk.com https://workersandbox.mturk.com"
+_PAGE_HEADERS = {
+    "Cache-Control": "no-store",
+    "Content-Security-Policy": (
+        "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; "
+        "connect-src 'self'; object-src 'none'; base-uri 'none'; "
+        f"form-action 'self' {_MTURK_ORIGINS}; frame-ancestors 'self' {_MTURK_ORIGINS}"
+    ),
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "no-referrer",
+}
 
 
 def _render(request: Request, name: str, context: dict[str, Any], status: int = 200) -> Response:
     return get_templates().TemplateResponse(
-        request, name, context, status_code=status, headers=_NO_STORE
+        request, name, context, status_code=status, headers=_PAGE_HEADERS
     )
 
 
