@@ -125,6 +125,8 @@ class CrowdConfig:
     # "once": one download per clip for the whole crowd (a shared cache).
     stimulus_fetch: str = "participant"
     run_id: str = field(default_factory=lambda: secrets.token_hex(4))
+    # Stop starting new participants after this many seconds (those in flight finish).
+    max_seconds: float | None = None
 
     def __post_init__(self) -> None:
         if not self.urls:
@@ -161,6 +163,7 @@ class CrowdReport:
     # stimulus URL -> the latent dominance the crowd gave that clip.
     dominance: dict[str, float] = field(default_factory=dict)
     run_id: str = ""
+    stopped_early: bool = False
 
     @property
     def failed(self) -> int:
@@ -181,6 +184,7 @@ class CrowdReport:
             "attention_checks": self.attention_checks,
             "failures": dict(sorted(self.failures.items())),
             "seconds": round(self.seconds, 3),
+            "stopped_early": self.stopped_early,
             "sessions_per_s": round(self.sessions_completed / seconds, 2),
             "answers_per_s": round(self.answers_acknowledged / seconds, 2),
             "latency_ms": {
@@ -305,8 +309,14 @@ class _Crowd:
         for index in range(config.participants):
             queue.put_nowait(index)
 
+        started = time.perf_counter()
+        deadline = None if config.max_seconds is None else started + config.max_seconds
+
         async def worker(client: httpx.AsyncClient) -> None:
             while True:
+                if deadline is not None and time.perf_counter() > deadline:
+                    self.report.stopped_early = not queue.empty()
+                    return
                 try:
                     index = queue.get_nowait()
                 except asyncio.QueueEmpty:
@@ -318,7 +328,6 @@ class _Crowd:
                 except (KeyError, TypeError, ValueError, orjson.JSONDecodeError) as exc:
                     self.report.failures[f"malformed:{type(exc).__name__}"] += 1
 
-        started = time.perf_counter()
         async with httpx.AsyncClient(timeout=config.timeout_s, limits=limits) as client:
             workers = [worker(client) for _ in range(min(config.concurrency, config.participants))]
             await asyncio.gather(*workers)

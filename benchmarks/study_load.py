@@ -1,0 +1,207 @@
+"""Benchmark: the study service under a simulated crowd, on SQLite and on PostgreSQL.
+
+For each database, real ``demeanor serve`` processes on 127.0.0.1 (SQLite: one process on a
+temporary file; PostgreSQL: two processes on one database created for the run, the crowd spread
+over both ports), the demo study (179 gaits: CMU 6, ICT 6, BML 12 per participant, one attention
+check), then ``demeanor simulate``'s crowd (``service.simulation``) with N participants at
+concurrency C: a closed loop, no think time. One participant is one sign-up, one download and one
+answer per trial (7 or 13 trials) and one completion: 16 or 28 requests.
+
+Reported per run: participants (completed sessions) and answers per second, p50/p99 latency per
+request type (session = allocation, stimulus, answer, complete), answers sent, acknowledged and
+stored (counted in the database afterwards; stored must equal acknowledged), failures by status,
+and the answer rows already in the database before the run (runs share one database per backend,
+so later runs show whether speed stays flat as the tables grow). Compared with ANCHORS.md's
+psiTurk 3.3.1 figures at the same concurrency.
+
+Bounded: each run stops starting participants after ``--max-seconds``; servers are stopped by
+their PIDs and the PostgreSQL database is dropped at the end, also after an error.
+
+Run from the repository root:
+``.venv/bin/python benchmarks/study_load.py [--participants 100,1000] [--concurrency 32,128]
+[--databases sqlite,postgres]``. The last line printed is one JSON object with every figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import platform
+import secrets
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from pathlib import Path
+from typing import Any
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+from sqlalchemy import func, select  # noqa: E402
+
+from service.db.engine import make_engine, make_sessionmaker, session_scope  # noqa: E402
+from service.db.models.study import Answer, Participant  # noqa: E402
+from service.simulation.crowd import REQUEST_KINDS, CrowdConfig, run_crowd  # noqa: E402
+from service.simulation.local_server import LocalServer  # noqa: E402
+
+POSTGRES_ADMIN_URL = os.environ.get(
+    "DEMEANOR_TEST_POSTGRES_URL", "postgresql://postgres@127.0.0.1:5432/test"
+)
+# ANCHORS.md: psiTurk 3.3.1, 1,000 participants, participants/s and allocation p99 (ms).
+PSITURK = {
+    "sqlite": {8: (32, 197), 32: (31, 516), 128: (34, 1700)},
+    "postgres": {8: (38, 204), 32: (37, 422), 128: (37, 1400)},
+}
+
+
+def _ints(text: str) -> list[int]:
+    return [int(part) for part in text.split(",") if part.strip()]
+
+
+@contextmanager
+def postgres_database() -> Iterator[str]:
+    import psycopg
+
+    name = f"demeanor_bench_{secrets.token_hex(5)}"
+    with psycopg.connect(POSTGRES_ADMIN_URL, autocommit=True, connect_timeout=5) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+    base = POSTGRES_ADMIN_URL.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://")
+    try:
+        yield f"{base}/{name}"
+    finally:
+        with psycopg.connect(POSTGRES_ADMIN_URL, autocommit=True, connect_timeout=5) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def count_answers(url: str, run_id: str | None = None) -> tuple[int, int]:
+    """(answers, distinct trials answered) in the database, of one run's workers if given."""
+    engine = make_engine(url)
+    try:
+        with session_scope(make_sessionmaker(engine), write=False) as session:
+            query = select(func.count(Answer.id), func.count(func.distinct(Answer.trial_id)))
+            if run_id is not None:
+                query = query.join(Participant, Participant.id == Answer.participant_id).where(
+                    Participant.worker_id.like(f"sim-{run_id}-%")
+                )
+            answers, trials = session.execute(query).one()
+            return int(answers), int(trials)
+    finally:
+        engine.dispose()
+
+
+def run_one(backend: str, url: str, servers: list[LocalServer], participants: int,
+            concurrency: int, seed: int, max_seconds: float) -> dict[str, Any]:
+    before, _ = count_answers(url)
+    config = CrowdConfig(urls=tuple(s.url for s in servers), study="demo",
+                         participants=participants, concurrency=concurrency, seed=seed,
+                         max_seconds=max_seconds)
+    cpu_before = sum(s.cpu_seconds() for s in servers)
+    load_before = os.getloadavg()[0]
+    report = asyncio.run(run_crowd(config))
+    server_cpu = sum(s.cpu_seconds() for s in servers) - cpu_before
+    stored, distinct = count_answers(url, config.run_id)
+    summary = report.summary()
+    psiturk_rate, psiturk_p99 = PSITURK[backend].get(concurrency, (None, None))
+    rate = summary["sessions_per_s"]
+    return {
+        "database": backend,
+        "processes": len(servers),
+        "load_average_1min_before": round(load_before, 2),
+        "participants": participants,
+        "concurrency": concurrency,
+        "answers_in_db_before": before,
+        "seconds": summary["seconds"],
+        "stopped_early": summary["stopped_early"],
+        "participants_per_s": rate,
+        "answers_per_s": summary["answers_per_s"],
+        "sessions_completed": summary["sessions_completed"],
+        "answers_sent": report.answers_sent,
+        "answers_acknowledged": report.answers_acknowledged,
+        "answers_stored": stored,
+        "stored_equals_acknowledged": stored == report.answers_acknowledged == distinct,
+        "failures": summary["failures"],
+        "latency_ms": summary["latency_ms"],
+        # CPU the server processes spent, per completed participant: unlike wall-clock rates
+        # this barely depends on what else the machine is running.
+        "server_cpu_ms_per_participant": round(
+            1000 * server_cpu / max(summary["sessions_completed"], 1), 1
+        ),
+        "psiturk_participants_per_s": psiturk_rate,
+        "psiturk_allocation_p99_ms": psiturk_p99,
+        "vs_psiturk": None if psiturk_rate is None else round(rate / psiturk_rate, 2),
+    }
+
+
+def print_run(row: dict[str, Any]) -> None:
+    lat = row["latency_ms"]
+    print(
+        f"{row['database']:<8} x{row['processes']}  N={row['participants']:<5} "
+        f"C={row['concurrency']:<4} {row['participants_per_s']:>7.1f} participants/s "
+        f"{row['answers_per_s']:>8.1f} answers/s  {row['seconds']:>7.1f} s  "
+        f"sent/ack/stored {row['answers_sent']}/{row['answers_acknowledged']}/"
+        f"{row['answers_stored']}  failures {row['failures'] or 'none'}"
+    )
+    print(f"          server CPU {row['server_cpu_ms_per_participant']} ms/participant "
+          f"(psiTurk about 50); load average before {row['load_average_1min_before']}")
+    print("          " + "  ".join(
+        f"{kind} p50 {lat[kind]['p50']} p99 {lat[kind]['p99']} ms" for kind in REQUEST_KINDS
+        if lat[kind]["n"]
+    ))
+    if row["psiturk_participants_per_s"]:
+        print(f"          psiTurk at C={row['concurrency']}: {row['psiturk_participants_per_s']}"
+              f"/s, allocation p99 {row['psiturk_allocation_p99_ms']} ms -> "
+              f"{row['vs_psiturk']}x its participants/s")
+    sys.stdout.flush()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--participants", type=_ints, default=[100, 1000])
+    parser.add_argument("--concurrency", type=_ints, default=[32, 128])
+    parser.add_argument("--databases", default="sqlite,postgres")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-seconds", type=float, default=300.0,
+                        help="per run: stop starting participants after this long")
+    args = parser.parse_args(argv)
+    backends = [b.strip() for b in args.databases.split(",") if b.strip()]
+    unknown = sorted(set(backends) - {"sqlite", "postgres"})
+    if unknown:
+        parser.error(f"--databases has {unknown}; allowed: sqlite, postgres")
+
+    results: list[dict[str, Any]] = []
+    started = time.perf_counter()
+    print(f"study load: {platform.node()} ({os.cpu_count()} cores), python "
+          f"{platform.python_version()}; demo study, closed loop, no think time")
+    for backend in backends:
+        with tempfile.TemporaryDirectory(prefix=f"demeanor-load-{backend}-") as tmp, \
+                ExitStack() as stack:
+            folder = Path(tmp)
+            env = {"DEMEANOR_EMBEDDED_WORKER": "false"}
+            if backend == "sqlite":
+                url = f"sqlite:///{folder / 'load.db'}"
+                servers = [stack.enter_context(LocalServer(url, folder / "a", extra_env=env))]
+            else:
+                url = stack.enter_context(postgres_database())
+                # The first migrates and seeds the demo study; the second finds it there.
+                servers = [stack.enter_context(LocalServer(url, folder / "a", extra_env=env))]
+                servers.append(stack.enter_context(LocalServer(url, folder / "b", extra_env=env)))
+            for participants in args.participants:
+                for concurrency in args.concurrency:
+                    row = run_one(backend, url, servers, participants, concurrency,
+                                  args.seed, args.max_seconds)
+                    results.append(row)
+                    print_run(row)
+    all_stored = all(r["stored_equals_acknowledged"] for r in results)
+    print(f"stored == acknowledged in every run: {all_stored}; "
+          f"total {time.perf_counter() - started:.0f} s")
+    print(json.dumps({"benchmark": "study_load", "machine_cores": os.cpu_count(),
+                      "stored_equals_acknowledged": all_stored, "runs": results}))
+    return 0 if all_stored else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
