@@ -18,7 +18,7 @@ from service.core.analysis.components import (
 )
 from service.core.analysis.exclusions import ExclusionReport, ExclusionRules, apply_exclusions
 from service.core.analysis.items import ITEMS, LEVELS3, LEVELS5, PAPER_WEIGHTS
-from service.core.analysis.means import distinct_sorted, gait_means
+from service.core.analysis.means import cell_totals, distinct_sorted, gait_means
 from service.core.analysis.ratings import RatingsTable
 from service.core.analysis.reliability import SplitHalfResult, split_half
 from service.core.analysis.scores import (
@@ -156,7 +156,6 @@ class AnalysisResult:
 
 def _usable_gaits(
     table: RatingsTable,
-    means: NDArray[np.float64],
     counts: NDArray[np.float64],
     rated_at_all: NDArray[np.bool_],
     warnings: list[str],
@@ -250,8 +249,8 @@ def analyze(
             f"{repeated} answer(s) repeat an item a participant already answered for the same "
             "gait; every answer counts in the means (check the input for duplicated rows)"
         )
-    first = gait_means(participant, gait, item, rating, table.n_gaits)
-    usable = _usable_gaits(table, first.means, first.counts, rated_at_all, warnings)
+    counts, _ = cell_totals(gait, item, rating, table.n_gaits)
+    usable = _usable_gaits(table, counts, rated_at_all, warnings)
     n_usable = int(usable.sum())
     if n_usable < 2:
         raise AnalysisError(
