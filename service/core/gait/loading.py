@@ -30,7 +30,13 @@ from service.core.gait.skeleton import (
     check_joint_map,
     detect_preset,
 )
-from service.core.gait.units import UnitChoice, detect_units, resolve_units
+from service.core.gait.units import (
+    HUMAN_HEIGHT_RANGE_M,
+    UnitChoice,
+    detect_units,
+    resolve_units,
+    standing_height,
+)
 
 __all__ = [
     "GAIT_SUFFIXES",
@@ -170,7 +176,10 @@ def gait_from_bvh(
     """A gait from a parsed BVH: map the joints, run FK, convert to metres, clean up.
 
     See ``load_gait`` for the parameters. The unit rule recorded in the metadata is one of
-    ``"given: cm"``, ``"preset <name>: <unit> (<f> m/unit)"`` or the ``detect_units`` rule.
+    ``"given: cm"``, ``"preset <name>: <unit> (<f> m/unit)"`` or the ``detect_units`` rule. A
+    preset's unit is used only while it puts the standing height in the human range
+    (``HUMAN_HEIGHT_RANGE_M``); a rescaled export of a known rig (a Bandai take saved in
+    metres, say) falls through to ``detect_units``.
     """
     if motion.n_frames < MIN_FRAMES:
         raise GaitValidationError(
@@ -212,9 +221,11 @@ def gait_from_bvh(
         )
     raw = motion.world_positions([joint_map[joint] for joint in JOINT_NAMES])
     _check_y_up(raw, source)
-    unit = resolve_units(units) or known_unit
+    unit = resolve_units(units)
     if unit is None:
-        unit = detect_units(raw, cgspeed_candidate=cgspeed)
+        unit = _preset_unit_if_human(raw, known_unit) or detect_units(
+            raw, cgspeed_candidate=cgspeed
+        )
     frames = raw * unit.metres_per_unit
     metadata: dict[str, Any] = {
         "skeleton": preset_name,
@@ -246,3 +257,17 @@ def _check_y_up(raw: np.ndarray, source: str) -> None:
             f"of root->head {upright:.2f}; the trunk runs mostly along {axis}); expected a y-up "
             "BVH, as the importer does not rotate skeletons"
         )
+
+
+def _preset_unit_if_human(raw: np.ndarray, known: UnitChoice | None) -> UnitChoice | None:
+    """The preset's unit, unless it would make the figure inhuman (a rescaled export, say).
+
+    Then ``detect_units`` decides instead, and its rule says the preset's unit was overruled.
+    """
+    if known is None:
+        return None
+    low, high = HUMAN_HEIGHT_RANGE_M
+    height = standing_height(raw) * known.metres_per_unit
+    if low <= height <= high:
+        return known
+    return None

@@ -7,6 +7,7 @@ upright, human-sized, and with left and right the right way round.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from service.core.gait import (
     UnitsError,
     expand_gait_paths,
     load_gait,
+    parse_bvh,
 )
 from service.core.gait.loading import UnsupportedGaitFile
 from service.core.gait.units import standing_height
@@ -320,3 +322,27 @@ def test_metadata_is_plain_json(shared_data: Path, tmp_path: Path) -> None:
     assert json.loads(json.dumps(arrays.metadata)) == arrays.metadata
     assert arrays.metadata["cleanup"]["kept"] == [0, 60]
     assert arrays.metadata["skeleton"] == "canonical"
+
+
+def test_a_rescaled_preset_rig_falls_back_to_the_height_rule(
+    shared_data: Path, tmp_path: Path
+) -> None:
+    # The Bandai take in metres: offsets and position channels divided by 100.
+    source = shared_data / "bandai_namco" / "dataset-1" / "dataset-1_walk_normal_002.bvh"
+    motion = parse_bvh(source.read_text())
+    columns = np.array([c.endswith("position") for j in motion.joints for c in j.channels])
+    values = np.where(columns, motion.motion / 100.0, motion.motion)
+    head = source.read_text().split("MOTION")[0]
+    head = re.sub(
+        r"OFFSET\s+(\S+)\s+(\S+)\s+(\S+)",
+        lambda m: "OFFSET " + " ".join(repr(float(v) / 100.0) for v in m.groups()),
+        head,
+    )
+    body = "\n".join(" ".join(repr(float(v)) for v in row) for row in values)
+    path = tmp_path / "metres.bvh"
+    path.write_text(f"{head}MOTION\nFrames: {motion.n_frames}\nFrame Time: 0.0333333\n{body}\n")
+    gait = load_gait(path)
+    assert gait.metadata["skeleton"] == "bandai"
+    assert gait.metadata["metres_per_unit"] == 1.0
+    assert gait.metadata["unit_rule"].startswith("auto: standing height")
+    np.testing.assert_allclose(gait.frames, load_gait(source).frames, atol=1e-9)
