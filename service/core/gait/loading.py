@@ -190,6 +190,8 @@ def gait_from_bvh(
     preset_name: str
     cgspeed = False
     known_unit: UnitChoice | None = None
+    if isinstance(skeleton, str):
+        skeleton = skeleton.strip().lower()  # "--skeleton Bandai" means the bandai preset
     if isinstance(skeleton, Mapping):
         joint_map = check_joint_map(skeleton, names)
         preset_name = "custom"

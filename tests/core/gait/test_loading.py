@@ -103,7 +103,7 @@ def test_explicit_units_scale_positions_exactly(shared_data: Path) -> None:
 def test_named_preset_and_explicit_mapping_agree_with_auto(shared_data: Path) -> None:
     path = shared_data / "100style" / "Rushed_FW.bvh"
     auto = load_gait(path)
-    named = load_gait(path, skeleton="100style")
+    named = load_gait(path, skeleton="100STYLE")
     custom = load_gait(path, skeleton=auto.metadata["joint_map"], units="cm")
     np.testing.assert_array_equal(auto.frames, named.frames)
     np.testing.assert_array_equal(auto.frames, custom.frames)
