@@ -148,7 +148,7 @@ def load_gait(
             )
         except SkeletonMappingError as exc:
             raise type(exc)(f"{file}: {exc}") from exc
-    if not (isinstance(skeleton, str) and skeleton in {"auto", "canonical"}):
+    if not (isinstance(skeleton, str) and skeleton.strip().lower() in {"auto", "canonical"}):
         raise UnsupportedGaitFile(
             f"{file}: skeleton {skeleton!r} applies to BVH files; joint arrays are already in "
             "the canonical 16-joint order (use joint_names in JSON or a CSV header to reorder)"
