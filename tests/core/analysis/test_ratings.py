@@ -105,9 +105,7 @@ def test_numbers_and_integral_floats_are_accepted_from_mappings() -> None:
         ({"dataset": "ICT"}, "row 2: gait 'g1' is in dataset 'ICT' here but in 'CMU' elsewhere"),
     ],
 )
-def test_bad_values_name_the_row_column_and_value(
-    change: dict[str, object], message: str
-) -> None:
+def test_bad_values_name_the_row_column_and_value(change: dict[str, object], message: str) -> None:
     rows: list[dict[str, object]] = [dict(r) for r in long_rows(WIDE)]
     rows[1].update(change)
     with pytest.raises(RatingsError) as caught:
@@ -233,3 +231,33 @@ def test_large_input_spans_several_chunks() -> None:
         assert table.rating[table.item == code].astype(int).sum() == ratings[items == code].sum()
     assert sorted(table.gait_ids) == list(table.gait_ids)
     assert dict(zip(table.gait_ids, table.gait_datasets, strict=True))["g5"] == "d2"
+
+
+def test_csv_line_numbers_past_the_first_chunk_and_after_quoted_newlines(tmp_path: Path) -> None:
+    header = "participant_id,gait_id,dataset,item,rating,worker_id\n"
+    good = "p,g,d,dominant,3,W\n"
+    # Line 2 holds a record whose quoted worker_id spans two lines (2 and 3).
+    text = header + 'p,g,d,submissive,2,"two\nlines"\n' + good * 39_996 + "p,g,d,dominant,7,W\n"
+    path = tmp_path / "long.csv"
+    path.write_text(text)
+    # 1 header + 2 lines of the quoted record + 39,996 good lines = 39,999 lines before the bad.
+    with pytest.raises(RatingsError, match=r"long\.csv, line 40000: column 'rating' is '7'"):
+        read_responses_csv(path)
+    path.write_text(text.replace("dominant,7", "dominant,5"))
+    table = read_responses_csv(path)
+    assert table.n_answers == 39_998
+
+
+def test_wide_form_with_attention_columns() -> None:
+    rows = [
+        dict(WIDE[0], is_attention_check="false", attention_passed="", watched_ms="3000"),
+        dict(WIDE[2], is_attention_check="true", attention_passed="0", watched_ms=""),
+    ]
+    table = ratings_from_rows(rows)
+    assert table.is_attention_check is not None and table.attention_passed is not None
+    assert table.watched_ms is not None
+    checks = table.is_attention_check
+    assert int(checks.sum()) == 3  # the second trial's three answered items
+    assert set(table.attention_passed[checks].tolist()) == {0}
+    assert np.isnan(table.watched_ms[checks]).all()
+    assert (table.watched_ms[~checks] == 3000.0).all()
