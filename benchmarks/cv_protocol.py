@@ -13,6 +13,8 @@ loop's 2,000-repeat time is extrapolated linearly (said so in the output); ``rep
 also run and timed for the full ``--repeats`` (2,000), and its first ``--compare-repeats``
 repeats are checked against the plain loop too (RepeatedStratifiedKFold draws repeat i the same
 way whatever the total). ``--full`` times the plain loop on all 2,000 repeats instead.
+Wall-clock ratios move with the machine's load (shared 2-core machines); the CPU-time ratios
+of the single-threaded runs are the steadier comparison and are printed beside them.
 
 Run from the repository root: ``.venv/bin/python benchmarks/cv_protocol.py``. The last line
 printed is one JSON object of the figures.
@@ -70,10 +72,11 @@ def plain_loop(X: NDArray[np.float64], y: NDArray[np.str_], repeats: int) -> NDA
     return scores
 
 
-def timed(fn: Any, *args: Any, **kwargs: Any) -> tuple[Any, float]:
-    start = time.perf_counter()
+def timed(fn: Any, *args: Any, **kwargs: Any) -> tuple[Any, float, float]:
+    """The result, wall seconds, and this process's CPU seconds (all threads)."""
+    start, cpu = time.perf_counter(), time.process_time()
     out = fn(*args, **kwargs)
-    return out, time.perf_counter() - start
+    return out, time.perf_counter() - start, time.process_time() - cpu
 
 
 def main() -> int:
@@ -101,13 +104,15 @@ def main() -> int:
         "repeats": args.repeats,
         "compared_repeats": compare,
         "plain_extrapolated": not args.full,
+        "cores": os.cpu_count(),
+        "load_average_start": round(os.getloadavg()[0], 2),
     }
     for scheme, y in (("5", y5), ("3", to_level3(y5))):
-        plain, t_plain = timed(plain_loop, X, y, compare)
-        ours1, t_ours1 = timed(repeated_cv, X, y, n_repeats=compare)
-        ours2, t_ours2 = timed(repeated_cv, X, y, n_repeats=compare, n_jobs=2)
-        gram, t_gram = timed(repeated_cv, X, y, n_repeats=compare, engine="gram")
-        full, t_full = timed(repeated_cv, X, y, n_repeats=args.repeats, n_jobs=2)
+        plain, t_plain, c_plain = timed(plain_loop, X, y, compare)
+        ours1, t_ours1, c_ours1 = timed(repeated_cv, X, y, n_repeats=compare)
+        ours2, t_ours2, _ = timed(repeated_cv, X, y, n_repeats=compare, n_jobs=2)
+        gram, t_gram, c_gram = timed(repeated_cv, X, y, n_repeats=compare, engine="gram")
+        full, t_full, _ = timed(repeated_cv, X, y, n_repeats=args.repeats, n_jobs=2)
         equal = bool(np.array_equal(ours1.fold_accuracies.ravel(), plain))
         equal_threads = bool(np.array_equal(ours2.fold_accuracies.ravel(), plain))
         equal_gram = bool(np.array_equal(gram.fold_accuracies.ravel(), plain))
@@ -126,12 +131,17 @@ def main() -> int:
             "speedup_exact_1thread": round(t_plain / t_ours1, 2),
             "speedup_exact_2threads": round(t_plain / t_ours2, 2),
             "speedup_gram_1thread": round(t_plain / t_gram, 2),
+            f"plain_cpu_s_{compare}": round(c_plain, 3),
+            f"exact_1thread_cpu_s_{compare}": round(c_ours1, 3),
+            f"gram_1thread_cpu_s_{compare}": round(c_gram, 3),
+            "cpu_speedup_exact_1thread": round(c_plain / c_ours1, 2),
+            "cpu_speedup_gram_1thread": round(c_plain / c_gram, 2),
             "identical_fold_accuracies": equal and equal_threads and equal_prefix,
             "identical_fold_accuracies_gram": equal_gram,
         }
         figures[f"levels{scheme}"] = row
         print(f"\n{scheme} levels, 10 folds x {compare} repeats (same splits for all):")
-        print(f"  plain cross_val_score loop     {t_plain:8.2f} s")
+        print(f"  plain cross_val_score loop     {t_plain:8.2f} s   (CPU {c_plain:.2f} s)")
         print(
             f"  repeated_cv exact, 1 thread    {t_ours1:8.2f} s   {t_plain / t_ours1:5.2f}x  "
             f"identical: {equal}"
@@ -151,6 +161,7 @@ def main() -> int:
             f"{equal_prefix}"
         )
         print(f"  accuracy {100 * full.mean_accuracy:.2f} % (sd {100 * full.sd_accuracy:.2f})")
+    figures["load_average_end"] = round(os.getloadavg()[0], 2)
     print(json.dumps(figures))
     return 0
 
