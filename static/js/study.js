@@ -163,9 +163,7 @@
           if (record.stage === "trials") nextTrial(); else show("instructions");
         });
       } else if (res.status === 409) {
-        // Already completed, or the study stopped taking participants: the page says which.
-        window.location.replace(config.completed_url + "?platform=" + encodeURIComponent(config.platform) +
-          "&worker_id=" + encodeURIComponent(workerId));
+        goToRefusal();
       } else {
         fail(detailOf(res.body, res.status));
       }
@@ -546,10 +544,18 @@
   $("replay").addEventListener("click", function () { if (player) player.play(); });
   window.addEventListener("online", flushPending);
 
+  function goToRefusal() {
+    // Already completed, or the study stopped taking participants: the page says which.
+    window.location.replace(config.completed_url + "?platform=" + encodeURIComponent(config.platform) +
+      "&worker_id=" + encodeURIComponent(workerId));
+  }
+
   if (record.completion) {
     showCompletion(record.completion);
   } else if (record.token) {
     resume();
+  } else if (config.can_start === false) {
+    goToRefusal();
   } else {
     show("consent");
   }

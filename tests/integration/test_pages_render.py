@@ -268,14 +268,44 @@ def test_completed_page_tells_completed_from_closed_for_a_known_worker(
     assert "not taking participants" in refused.text
 
 
-@pytest.mark.parametrize("status", ["draft", "paused", "closed"])
+@pytest.mark.parametrize("status", ["draft", "closed"])
 def test_a_study_that_is_not_open_says_so(
     client: Any, make_study: Callable[..., SeededStudy], status: str
 ) -> None:
     seeded = make_study(status=status)
-    response = client.get(f"/s/{seeded.slug}")
-    assert response.status_code == 403
-    assert "not taking participants" in response.text
+    for params in ({}, {"PROLIFIC_PID": "P1"}):
+        response = client.get(f"/s/{seeded.slug}", params=params)
+        assert response.status_code == 403
+        assert "not taking participants" in response.text
+        assert "study-config" not in response.text
+
+
+def test_a_paused_study_lets_sessions_in_progress_resume_but_takes_no_one_new(
+    client: Any, make_study: Callable[..., SeededStudy], committed: sessionmaker[Session]
+) -> None:
+    seeded = make_study(status="paused")
+    with session_scope(committed) as session:
+        session.add(
+            Participant(
+                study_id=seeded.study_id,
+                dataset_id=seeded.dataset_id,
+                platform="prolific",
+                worker_id="P-GOING",
+                status="in_progress",
+            )
+        )
+    going = client.get(f"/s/{seeded.slug}", params={"PROLIFIC_PID": "P-GOING"})
+    assert going.status_code == 200
+    assert _page_config(going.text)["can_start"] is True
+    new = client.get(f"/s/{seeded.slug}", params={"PROLIFIC_PID": "P-NEW"})
+    assert new.status_code == 403
+    assert "not taking participants" in new.text
+    # A direct visitor may hold a session in this browser: study.js decides, told it cannot
+    # start a new one.
+    direct = client.get(f"/s/{seeded.slug}")
+    assert direct.status_code == 200
+    assert _page_config(direct.text)["can_start"] is False
+    assert _participants(committed, seeded.study_id) == 1
 
 
 def test_unknown_study_is_a_404_page_with_the_slug_escaped(client: Any) -> None:

@@ -122,19 +122,24 @@ def study_entry(slug: str, request: Request, db: DbSession) -> Response:
     if entry.preview:
         context = {"study": study, "trials_hint": _trials_hint(db, study)}
         return _render(request, "participant/preview.html", context)
-    if study.status != StudyStatus.OPEN.value:
+    # A paused study lets sessions in progress go on (the API's rule) but takes no one new.
+    if study.status not in (StudyStatus.OPEN.value, StudyStatus.PAUSED.value):
         return _not_open(request, study.title)
+    can_start = study.status == StudyStatus.OPEN.value
     if entry.worker_id is not None:
         # A direct visitor's id lives in their browser; study.js asks the API and comes to
         # /completed on its 409. Platform workers are known here already.
         participant = find_participant(db, study.id, entry.platform, entry.worker_id)
         if participant is not None and participant.status == ParticipantStatus.COMPLETED.value:
             return _already_completed(request, study.title)
-    context = {
-        "study": study,
-        "gender_options": GENDER_OPTIONS,
-        "config": _page_config(slug, entry, study),
-    }
+        if participant is None and not can_start:
+            return _not_open(request, study.title)
+        can_start = True  # open, or a session of theirs to resume
+    config = _page_config(slug, entry, study)
+    # False for a paused study and a direct visitor: study.js resumes a session this browser
+    # holds, and otherwise shows that the study is not taking participants.
+    config["can_start"] = can_start
+    context = {"study": study, "gender_options": GENDER_OPTIONS, "config": config}
     return _render(request, "participant/study.html", context)
 
 
