@@ -7,6 +7,8 @@ added to ``protected`` can forget it.
 
 from __future__ import annotations
 
+import math
+import threading
 from collections.abc import Iterator
 from itertools import chain
 from typing import Annotated, Any, Literal
@@ -17,6 +19,7 @@ from fastapi.responses import HTMLResponse, RedirectResponse, Response, Streamin
 from sqlalchemy.orm import Session
 
 from service.accounts import authenticate
+from service.accounts.throttle import LoginThrottle
 from service.commands.export import EXPORTERS
 from service.csv_safety import csv_lines
 from service.db.models.auth import User
@@ -34,6 +37,19 @@ LOGIN_REFUSED = "The e-mail address or the password is not correct."
 
 public = APIRouter(include_in_schema=False)
 protected = APIRouter()
+
+
+_THROTTLE_LOCK = threading.Lock()
+
+
+def _throttle(request: Request) -> LoginThrottle:
+    """The app's sign-in throttle, made on first use (one per app, so tests do not share it)."""
+    state = request.app.state
+    with _THROTTLE_LOCK:
+        if not hasattr(state, "login_throttle"):
+            state.login_throttle = LoginThrottle()
+        throttle: LoginThrottle = state.login_throttle
+    return throttle
 
 
 def _safe_next(target: str | None) -> str:
@@ -69,9 +85,23 @@ def login(
     password: Annotated[str, Form(max_length=1024)],
     next: Annotated[str, Form(max_length=2000)] = "/admin",
 ) -> Response:
+    throttle = _throttle(request)
+    email_key = "email:" + email.strip().lower()
+    keys = (email_key, "client:" + (request.client.host if request.client else "unknown"))
+    wait = throttle.retry_after(keys)
+    if wait > 0:
+        minutes = max(1, math.ceil(wait / 60))
+        response = _login_page(
+            request, status_code=429, next_=next, email=email,
+            error=f"Too many failed sign-ins. Try again in {minutes} minute(s).",
+        )
+        response.headers["Retry-After"] = str(math.ceil(wait))
+        return response
     user = authenticate(db, email, password)
     if user is None:
+        throttle.failed(keys)
         return _login_page(request, status_code=401, next_=next, email=email, error=LOGIN_REFUSED)
+    throttle.succeeded(email_key)
     sign_in(request, user)
     return RedirectResponse(_safe_next(next), status_code=303)
 
