@@ -145,12 +145,7 @@ class DominanceClassifier(ClassifierMixin, BaseEstimator):
             raise ValueError(
                 f"calibration_folds is {self.calibration_folds}; expected an integer >= 2"
             )
-        self.scaler_ = _scaler().fit(data)
-        scaled = self.scaler_.transform(data)
-        self.svc_ = self._new_svc().fit(scaled, target)
-        self.classes_ = self.svc_.classes_
-        self.temperature_ = self._fit_temperature(data, target, int(counts.min()))
-        self.regressor_: DominanceRegressor | None = None
+        score_values = None
         if scores is not None:
             score_values = np.asarray(scores, dtype=np.float64)
             if score_values.shape != (data.shape[0],):
@@ -158,6 +153,15 @@ class DominanceClassifier(ClassifierMixin, BaseEstimator):
                     f"scores has shape {score_values.shape}; "
                     f"expected ({data.shape[0]},), one per gait"
                 )
+            if not np.isfinite(score_values).all():
+                raise ValueError("scores contains non-finite values; expected finite numbers")
+        self.scaler_ = _scaler().fit(data)
+        scaled = self.scaler_.transform(data)
+        self.svc_ = self._new_svc().fit(scaled, target)
+        self.classes_ = self.svc_.classes_
+        self.temperature_ = self._fit_temperature(data, target, int(counts.min()))
+        self.regressor_: DominanceRegressor | None = None
+        if score_values is not None:
             self.regressor_ = DominanceRegressor(C=self.C, gamma=self.gamma).fit(data, score_values)
         return self
 

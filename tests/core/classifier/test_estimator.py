@@ -143,6 +143,7 @@ def test_score_estimate_needs_levels_or_scores():
         ({"calibration_folds": 1}, {}, "calibration_folds is 1"),
         ({"calibration_folds": 2.5}, {}, "calibration_folds is 2.5"),
         ({}, {"scores": np.zeros(3)}, r"scores has shape \(3,\); expected \(92,\)"),
+        ({}, {"scores": np.full(92, np.nan)}, "scores contains non-finite values"),
     ],
 )
 def test_bad_parameters_are_named(level_table, kwargs, fit_kwargs, message):
