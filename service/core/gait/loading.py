@@ -7,6 +7,7 @@ file already in memory (an upload, for example).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -104,7 +105,9 @@ def load_gait(
         A .bvh, .npy, .json or .csv file.
     skeleton : str or mapping
         BVH only: ``"auto"`` (a preset detected by joint names, else ``auto_joint_map``), a
-        preset name from ``SKELETON_PRESETS``, or a mapping canonical joint -> source joint.
+        preset name from ``SKELETON_PRESETS``, a mapping canonical joint -> source joint, or
+        the path of a ``.json`` file holding such a mapping (``{"root": "Hips", ...}``, all 16
+        joints; End Sites as ``"<joint>:end_site"``), so ``--skeleton mymap.json`` works.
     units : str or float
         ``"auto"``, ``m``, ``cm``, ``mm``, ``in``, ``ft`` or metres per unit. For BVH ``"auto"``
         takes the preset's known unit, else ``detect_units`` (standing height); for joint arrays
@@ -142,6 +145,7 @@ def load_gait(
         if fps is not None:
             raise UnsupportedGaitFile(f"{file}: fps is given ({fps!r}) but a BVH file has its own")
         motion = read_bvh(file)
+        skeleton = _skeleton_from_file(skeleton)
         try:
             return gait_from_bvh(
                 motion, skeleton=skeleton, units=units, cleanup=cleanup, source=str(file)
@@ -273,3 +277,24 @@ def _preset_unit_if_human(raw: np.ndarray, known: UnitChoice | None) -> UnitChoi
     if low <= height <= high:
         return known
     return None
+
+
+def _skeleton_from_file(skeleton: SkeletonArg) -> SkeletonArg:
+    """A ``.json`` path given as the skeleton becomes the mapping it holds."""
+    if not (isinstance(skeleton, str) and skeleton.strip().lower().endswith(".json")):
+        return skeleton
+    path = Path(skeleton.strip())
+    if not path.is_file():
+        raise SkeletonMappingError(f"skeleton map file {path} does not exist")
+    try:
+        mapping = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise SkeletonMappingError(f"skeleton map file {path} is not valid JSON ({exc})") from exc
+    if not isinstance(mapping, dict) or not all(
+        isinstance(k, str) and isinstance(v, str) for k, v in mapping.items()
+    ):
+        raise SkeletonMappingError(
+            f"skeleton map file {path} holds {type(mapping).__name__}; expected an object "
+            '{"root": "<source joint>", ...} of the 16 canonical joints'
+        )
+    return mapping

@@ -346,3 +346,21 @@ def test_a_rescaled_preset_rig_falls_back_to_the_height_rule(
     assert gait.metadata["metres_per_unit"] == 1.0
     assert gait.metadata["unit_rule"].startswith("auto: standing height")
     np.testing.assert_allclose(gait.frames, load_gait(source).frames, atol=1e-9)
+
+
+def test_skeleton_map_from_a_json_file(shared_data: Path, tmp_path: Path) -> None:
+    path = shared_data / "cmu_bvh11" / "131_02.bvh"
+    preset = load_gait(path)
+    mapping = dict(preset.metadata["joint_map"]) | {"neck": "Neck"}  # the upper neck instead
+    map_file = tmp_path / "map.json"
+    map_file.write_text(json.dumps(mapping))
+    custom = load_gait(path, skeleton=str(map_file), units="0.056444")
+    assert custom.metadata["skeleton"] == "custom"
+    assert custom.metadata["joint_map"]["neck"] == "Neck"
+    neck = JOINT_INDEX["neck"]
+    assert (custom.frames[:, neck, 1] > preset.frames[:, neck, 1]).all()
+    (tmp_path / "list.json").write_text("[1, 2]")
+    with pytest.raises(SkeletonMappingError, match="holds list; expected an object"):
+        load_gait(path, skeleton=str(tmp_path / "list.json"))
+    with pytest.raises(SkeletonMappingError, match="does not exist"):
+        load_gait(path, skeleton=str(tmp_path / "absent.json"))
