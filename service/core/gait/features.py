@@ -65,7 +65,9 @@ _J = JOINT_INDEX
 _DIST_JOINTS = np.array([_J["right_hand"], _J["left_hand"], _J["right_foot"], _J["left_foot"]])
 _MOVING_JOINTS = np.array([_J["right_hand"], _J["left_hand"], _J["head"], _J["right_foot"],
                            _J["left_foot"]])
-_DEFAULT_BATCH = 16
+# Gaits are stacked into batches of about this many frames: big enough to amortise numpy's
+# per-call overhead, small enough for the working arrays to stay in the CPU cache.
+_BATCH_FRAMES = 4800
 
 
 def _dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -148,7 +150,8 @@ def features_from_frames(frames: NDArray[np.float64], fps: float) -> NDArray[np.
 
     # 5. trunk tilt from the vertical: the back is spine -> neck.
     back = neck - q[_J["spine"]]
-    out[4] = np.degrees(np.arctan2(np.hypot(back[0], back[2]), back[1]).mean(axis=-1))
+    horizontal = np.sqrt(back[0] * back[0] + back[2] * back[2])
+    out[4] = np.degrees(np.arctan2(horizontal, back[1]).mean(axis=-1))
 
     # 6. head against the back, at the neck (neck -> head and neck -> spine = -back).
     head = q[_J["head"]] - neck
@@ -204,23 +207,30 @@ def compute_features(gait: Gait) -> NDArray[np.float64]:
 
 
 def compute_features_many(
-    gaits: Iterable[Gait], *, batch_size: int = _DEFAULT_BATCH
+    gaits: Iterable[Gait], *, batch_size: int | None = None
 ) -> NDArray[np.float64]:
     """The feature vectors of many gaits, shape (N, 29), row i for the i-th gait.
 
-    Gaits of equal frame count and frame rate are stacked and computed together in batches of
-    ``batch_size``; the result equals ``compute_features`` applied to each gait.
+    Gaits of equal frame count and frame rate are stacked and computed together, ``batch_size``
+    at a time (by default as many as make about 4,800 frames); the result equals
+    ``compute_features`` applied to each gait.
     """
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise ValueError(f"batch_size is {batch_size!r}; expected a positive integer")
+    if batch_size is not None and (
+        isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1
+    ):
+        raise ValueError(f"batch_size is {batch_size!r}; expected a positive integer or None")
     items: Sequence[Gait] = list(gaits)
     out = np.empty((len(items), N_FEATURES))
     groups: dict[tuple[int, float], list[int]] = {}
     for i, gait in enumerate(items):
         groups.setdefault((gait.n_frames, gait.fps), []).append(i)
-    for (_, fps), members in groups.items():
-        for start in range(0, len(members), batch_size):
-            chunk = members[start : start + batch_size]
+    for (n_frames, fps), members in groups.items():
+        size = batch_size if batch_size is not None else max(1, _BATCH_FRAMES // n_frames)
+        for start in range(0, len(members), size):
+            chunk = members[start : start + size]
+            if len(chunk) == 1:
+                out[chunk[0]] = features_from_frames(items[chunk[0]].frames, fps)
+                continue
             stacked = np.stack([items[i].frames for i in chunk])
             out[chunk] = features_from_frames(stacked, fps)
     return out

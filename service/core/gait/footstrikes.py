@@ -102,7 +102,9 @@ def heading_xz(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.
     """
     dx = q[_HIPS[0], 0] - q[_HIPS[1], 0]
     dz = q[_HIPS[0], 2] - q[_HIPS[1], 2]
-    norm = np.hypot(dx, dz)
+    # sqrt of the sum of squares, not np.hypot: several times faster, and |d| is far from
+    # overflow or underflow for positions in metres.
+    norm = np.sqrt(dx * dx + dz * dz)
     bad = norm <= 1e-9
     if bad.any():
         ls, rs = JOINT_INDEX["left_shoulder"], JOINT_INDEX["right_shoulder"]
@@ -316,7 +318,7 @@ def stride_and_cycle_components(
 
     root_dx = np.diff(sub[_ROOT, 0], axis=-1)
     root_dz = np.diff(sub[_ROOT, 2], axis=-1)
-    v = np.hypot(root_dx, root_dz).mean(axis=-1) * fps
+    v = np.sqrt(root_dx * root_dx + root_dz * root_dz).mean(axis=-1) * fps
     walking = v >= STANDING_SPEED
     safe_v = np.where(walking, v, 1.0)
     safe_h = np.maximum(leg_length, 1e-9)
