@@ -251,20 +251,6 @@ def _split_name(name: str) -> tuple[str | None, str]:
     return side, part
 
 
-def _descendants(parents: Sequence[int], index: int) -> list[int]:
-    """Indices of every joint below ``index``, nearest first (breadth-first)."""
-    children: dict[int, list[int]] = {}
-    for i, p in enumerate(parents):
-        children.setdefault(p, []).append(i)
-    out: list[int] = []
-    queue = list(children.get(index, []))
-    while queue:
-        i = queue.pop(0)
-        out.append(i)
-        queue.extend(children.get(i, []))
-    return out
-
-
 def _path_to_root(parents: Sequence[int], index: int) -> list[int]:
     chain = []
     while index >= 0:
