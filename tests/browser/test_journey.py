@@ -445,3 +445,57 @@ def test_prolific_participant_is_sent_back_with_the_code(
             "WHERE worker_id = 'PBROWSER1'"
         ).fetchall()
     assert rows == [("prolific", "S1", "X1", "completed")]
+
+
+def test_lost_acknowledgements_and_server_errors_are_retried_to_exactly_once(
+    browser: Any, live_server: LiveServer
+) -> None:
+    """Each answer reaches the server but its first acknowledgement is lost on the way back;
+    the first /complete meets a 503. The page retries; the server stores every answer once
+    (the retries are acknowledged as duplicates, 200) and the code appears after all."""
+    context = browser.new_context(viewport={"width": 900, "height": 1000})
+    seen: dict[str, list[int]] = {}
+    complete_calls: list[int] = []
+
+    def answers(route: Any) -> None:
+        attempts = seen.setdefault(route.request.url, [])
+        if not attempts:
+            delivered = route.fetch()  # the server stores the answer...
+            attempts.append(delivered.status)
+            route.abort("connectionreset")  # ...and the page never hears back
+            return
+        delivered = route.fetch()
+        attempts.append(delivered.status)
+        route.fulfill(response=delivered)
+
+    def complete(route: Any) -> None:
+        complete_calls.append(len(complete_calls))
+        if len(complete_calls) == 1:
+            route.fulfill(status=503, content_type="application/json", body='{"detail": "busy"}')
+        else:
+            route.continue_()
+
+    context.route("**/api/v1/sessions/*/trials/*/response", answers)
+    context.route("**/api/v1/sessions/*/complete", complete)
+    try:
+        page = context.new_page()
+        install_paused_clock(page)
+        page.goto(f"{live_server.base_url}/s/demo")
+        n_trials = _take_every_trial(page)
+        _advance_until(page, "document.body.getAttribute('data-current-step') === 'complete'")
+        assert page.inner_text("#completion-code") == "DEMO-COMPLETE"
+        worker_id = _direct_worker_id(page)
+    finally:
+        context.close()
+    assert len(seen) == n_trials
+    for attempts in seen.values():
+        assert attempts[0] == 201  # stored on the first try
+        assert attempts[1:] == [200]  # the retry is acknowledged as the same answer
+    assert len(complete_calls) == 2
+    with closing(sqlite3.connect(live_server.database_path)) as db:
+        stored = db.execute(
+            "SELECT COUNT(*), COUNT(DISTINCT a.trial_id) FROM answer a "
+            "JOIN participant p ON p.id = a.participant_id WHERE p.worker_id = ?",
+            (worker_id,),
+        ).fetchone()
+    assert stored == (n_trials, n_trials)
