@@ -211,7 +211,9 @@ def gait_from_bvh(
         else:
             joint_map = auto_joint_map(names, motion.parents, motion.rest_positions())
             preset_name = "auto"
-            cgspeed = {"LHipJoint", "RHipJoint", "lowerback"} <= set(names)
+            # The cgspeed CMU rig's own names, with any namespace prefix dropped.
+            bare = {name.rsplit(":", 1)[-1].lower() for name in names}
+            cgspeed = {"lhipjoint", "rhipjoint", "lowerback"} <= bare
     elif skeleton in SKELETON_PRESETS:
         preset = SKELETON_PRESETS[skeleton]
         joint_map = check_joint_map(preset.joint_map, names)

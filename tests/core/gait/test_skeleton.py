@@ -271,3 +271,27 @@ def test_a_coarse_skeleton_is_refused_rather_than_doubling_joints() -> None:
         rest += [[3 * s, 9, 0], [5 * s, 9, 0], [s, 0, 0], [s, -5, 0], [s, -10, 0]]
     with pytest.raises(SkeletonMappingError, match=r"'Chest': \['spine', 'left_shoulder'"):
         auto_joint_map(names, parents, np.array(rest, dtype=float))
+
+
+@pytest.mark.parametrize("family", list(ONE_PER_FAMILY))
+def test_unseen_namespaced_rigs_get_the_preset_joints_and_unit(family: str) -> None:
+    path = SHARED_DATA / ONE_PER_FAMILY[family]
+    motion = parse_bvh(_renamed(path.read_text(), how=lambda n: "rig:" + n))
+    assert detect_preset(motion.joint_names) is None
+    auto = gait_from_bvh(motion)
+    preset = load_gait(path)
+    assert auto.metadata["skeleton"] == "auto"
+    assert auto.metadata["metres_per_unit"] == preset.metadata["metres_per_unit"]
+    np.testing.assert_array_equal(auto.frames, preset.frames)
+
+
+def test_swapped_sides_are_caught_by_the_facing_check(shared_data: Path) -> None:
+    from tests.core.gait.test_loading import _median_heading_cosine
+
+    def swap(name: str) -> str:
+        return name.replace("Left", "Tmp").replace("Right", "Left").replace("Tmp", "Right")
+
+    path = shared_data / ONE_PER_FAMILY["100style"]
+    mirrored = gait_from_bvh(parse_bvh(_renamed(path.read_text(), how=swap)))
+    assert _median_heading_cosine(load_gait(path)) > 0.5
+    assert _median_heading_cosine(mirrored) < -0.5
