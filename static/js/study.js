@@ -194,7 +194,8 @@
   /* The server's view of an existing session; returns false when the token is unknown. */
   function fetchState() {
     return request("GET", sessionUrl()).then(function (res) {
-      if (res.status === 404 || res.status === 401 || res.status === 410) return false;
+      // 404: unknown token; 422: not even token-shaped (a damaged record).
+      if ([401, 404, 410, 422].indexOf(res.status) >= 0) return false;
       if (res.status !== 200) { fail(detailOf(res.body, res.status)); return null; }
       var state = res.body || {};
       trials = state.trials || trials;

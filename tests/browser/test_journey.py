@@ -499,3 +499,49 @@ def test_lost_acknowledgements_and_server_errors_are_retried_to_exactly_once(
             (worker_id,),
         ).fetchone()
     assert stored == (n_trials, n_trials)
+
+
+def test_a_lost_session_token_resumes_by_worker_at_the_same_trial(
+    browser: Any, live_server: LiveServer
+) -> None:
+    """The browser's token no longer works (damaged storage): the page signs the same worker
+    up again, the API resumes their session, and the journey goes on at the same clip."""
+    context = browser.new_context(viewport={"width": 900, "height": 1000})
+    try:
+        page = context.new_page()
+        install_paused_clock(page)
+        page.goto(f"{live_server.base_url}/s/demo")
+        _wait_step(page, "consent")
+        page.click("#consent-accept")
+        page.click("#demographics-form button[type=submit]")
+        page.click("#instructions-form button[type=submit]")
+        first_id, _ = _wait_trial_playing(page)
+        _watch_to_the_end(page)
+        _answer(page, _ratings_for(page, 1))
+        second_id, number = _wait_trial_playing(page)
+        _advance_until(page, "document.body.getAttribute('data-pending') === '0'")
+        worker_id = _direct_worker_id(page)
+        key = f"demeanor:demo:direct:{worker_id}"
+        page.evaluate(
+            """key => { const r = JSON.parse(localStorage.getItem(key));
+                r.token = 'x'.repeat(43); localStorage.setItem(key, JSON.stringify(r)); }""",
+            key,
+        )
+        page.reload()
+        again_id, again_number = _wait_trial_playing(page)
+        assert (again_id, again_number) == (second_id, number) == (second_id, 2)
+        token = page.evaluate("key => JSON.parse(localStorage.getItem(key)).token", key)
+        assert token != "x" * 43
+    finally:
+        context.close()
+    with closing(sqlite3.connect(live_server.database_path)) as db:
+        rows = db.execute(
+            "SELECT a.trial_id FROM answer a JOIN participant p ON p.id = a.participant_id "
+            "WHERE p.worker_id = ?",
+            (worker_id,),
+        ).fetchall()
+        participants = db.execute(
+            "SELECT COUNT(*) FROM participant WHERE worker_id = ?", (worker_id,)
+        ).fetchone()
+    assert rows == [(first_id,)]
+    assert participants == (1,)
