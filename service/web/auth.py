@@ -71,36 +71,32 @@ def resolve_secret_key(settings: Settings) -> str:
             )
         return key
     path = Path(settings.data_dir) / SECRET_KEY_FILE
-    if path.is_file():
-        key = path.read_text(encoding="utf-8").strip()
-        if len(key) >= 32:
-            return key
-    path.parent.mkdir(parents=True, exist_ok=True)
-    key = secrets.token_urlsafe(48)
-    # O_EXCL: when two workers start together, one writes and the other reads the winner's key.
-    try:
-        fd = os.open(path.with_suffix(".tmp"), os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    except FileExistsError:
-        return _wait_for_key(path)
-    with os.fdopen(fd, "w", encoding="utf-8") as handle:
-        handle.write(key)
-    os.replace(path.with_suffix(".tmp"), path)
+    if not path.is_file():
+        _create_key_file(path)
+    key = path.read_text(encoding="utf-8").strip()
+    if len(key) < 32:
+        raise ValueError(
+            f"the session key in {path} has {len(key)} characters; at least 32 are required "
+            "(delete the file to have a new one generated, or set DEMEANOR_SECRET_KEY)"
+        )
     return key
 
 
-def _wait_for_key(path: Path) -> str:
-    import time
-
-    for _ in range(50):
-        if path.is_file():
-            key = path.read_text(encoding="utf-8").strip()
-            if len(key) >= 32:
-                return key
-        time.sleep(0.1)
-    raise RuntimeError(
-        f"another process is creating the session key at {path} and has not finished; remove "
-        f"{path.with_suffix('.tmp')} if no other demeanor process is starting"
-    )
+def _create_key_file(path: Path) -> None:
+    """Write a new random key to ``path`` unless another process wins the race to create it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    scratch = path.with_name(f".{path.name}.{secrets.token_hex(6)}")
+    fd = os.open(scratch, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as handle:
+        handle.write(secrets.token_urlsafe(48))
+    try:
+        # link() creates the name only if it does not exist yet: of several workers starting
+        # together exactly one key wins, complete, and everyone reads that one.
+        os.link(scratch, path)
+    except FileExistsError:
+        pass
+    finally:
+        scratch.unlink()
 
 
 def install_sessions(app: FastAPI, settings: Settings) -> None:

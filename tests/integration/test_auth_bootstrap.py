@@ -81,3 +81,19 @@ def test_configured_secret_key_wins_and_must_be_long(tmp_path: Path) -> None:
     short = Settings(database_url="sqlite://", data_dir=tmp_path, secret_key=SecretStr("short"))
     with pytest.raises(ValueError, match="has 5 characters; at least 32"):
         resolve_secret_key(short)
+
+
+def test_workers_starting_together_agree_on_one_key(tmp_path: Path) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    settings = Settings(database_url="sqlite://", data_dir=tmp_path / "shared")
+    with ThreadPoolExecutor(max_workers=8) as pool:
+        keys = list(pool.map(lambda _: resolve_secret_key(settings), range(16)))
+    assert len(set(keys)) == 1
+    assert sorted(p.name for p in (tmp_path / "shared").iterdir()) == [SECRET_KEY_FILE]
+
+
+def test_a_damaged_key_file_is_reported(tmp_path: Path) -> None:
+    (tmp_path / SECRET_KEY_FILE).write_text("too short\n", encoding="utf-8")
+    with pytest.raises(ValueError, match=r"has 9 characters; at least 32 are required"):
+        resolve_secret_key(Settings(database_url="sqlite://", data_dir=tmp_path))
