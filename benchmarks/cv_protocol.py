@@ -144,7 +144,7 @@ def main() -> int:
         print(f"  plain cross_val_score loop     {t_plain:8.2f} s   (CPU {c_plain:.2f} s)")
         print(
             f"  repeated_cv exact, 1 thread    {t_ours1:8.2f} s   {t_plain / t_ours1:5.2f}x  "
-            f"identical: {equal}"
+            f"identical: {equal}  (CPU {c_ours1:.2f} s, {c_plain / c_ours1:.2f}x)"
         )
         print(
             f"  repeated_cv exact, 2 threads   {t_ours2:8.2f} s   {t_plain / t_ours2:5.2f}x  "
@@ -152,7 +152,7 @@ def main() -> int:
         )
         print(
             f"  repeated_cv gram, 1 thread     {t_gram:8.2f} s   {t_plain / t_gram:5.2f}x  "
-            f"identical: {equal_gram}"
+            f"identical: {equal_gram}  (CPU {c_gram:.2f} s, {c_plain / c_gram:.2f}x)"
         )
         label = "extrapolated" if not args.full else "measured"
         print(
