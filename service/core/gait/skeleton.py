@@ -15,6 +15,7 @@ guess. Choices shared by both, as in the data README:
 from __future__ import annotations
 
 import re
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -186,8 +187,9 @@ def check_joint_map(joint_map: Mapping[str, str], joint_names: Sequence[str]) ->
     Raises
     ------
     SkeletonMappingError
-        Naming the canonical joints that are missing or unknown and the source joints that do
-        not exist in the skeleton.
+        Naming the canonical joints that are missing or unknown, the source joints that do not
+        exist in the skeleton, and source joints whose name occurs twice (which one is meant
+        would be a guess).
     """
     unknown = sorted(set(joint_map) - set(JOINT_NAMES))
     if unknown:
@@ -203,6 +205,13 @@ def check_joint_map(joint_map: Mapping[str, str], joint_names: Sequence[str]) ->
         raise SkeletonMappingError(
             f"joint map names source joints the skeleton does not have: {absent}; "
             f"the skeleton has {list(joint_names)}"
+        )
+    counts = Counter(joint_names)
+    ambiguous = sorted({joint_map[j] for j in JOINT_NAMES if counts[joint_map[j]] > 1})
+    if ambiguous:
+        raise SkeletonMappingError(
+            f"joint map names source joints that occur more than once in the skeleton: "
+            f"{ambiguous}; rename them in the file or map other joints"
         )
     return {joint: joint_map[joint] for joint in JOINT_NAMES}
 

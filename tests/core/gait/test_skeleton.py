@@ -295,3 +295,12 @@ def test_swapped_sides_are_caught_by_the_facing_check(shared_data: Path) -> None
     mirrored = gait_from_bvh(parse_bvh(_renamed(path.read_text(), how=swap)))
     assert _median_heading_cosine(load_gait(path)) > 0.5
     assert _median_heading_cosine(mirrored) < -0.5
+
+
+def test_a_duplicated_source_joint_name_is_ambiguous() -> None:
+    names = [*JOINT_NAMES, "neck"]
+    with pytest.raises(
+        SkeletonMappingError, match=r"occur more than once in the skeleton: \['neck'\]"
+    ):
+        check_joint_map({j: j for j in JOINT_NAMES}, names)
+    assert check_joint_map({j: j for j in JOINT_NAMES}, list(JOINT_NAMES))["neck"] == "neck"
