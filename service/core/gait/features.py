@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.core.gait.footstrikes import heading_xz, stride_and_cycle_components, to_components
-from service.core.gait.gait import JOINT_INDEX, Gait
+from service.core.gait.gait import JOINT_INDEX, N_JOINTS, Gait
 
 __all__ = [
     "FEATURE_NAMES",
@@ -121,7 +121,12 @@ def features_from_frames(frames: NDArray[np.float64], fps: float) -> NDArray[np.
     fallbacks for clips shorter than a gait cycle; never NaN).
     """
     single = frames.ndim == 3
-    q = to_components(frames[None] if single else frames)  # (16, 3, N, T)
+    out = _features_from_components(to_components(frames[None] if single else frames), fps)
+    return out[0].copy() if single else out
+
+
+def _features_from_components(q: NDArray[np.float64], fps: float) -> NDArray[np.float64]:
+    """``features_from_frames`` on frames already in the (16, 3, N, T) layout; returns (N, 29)."""
     n_gaits, n_frames = q.shape[2:]
     out = np.empty((N_FEATURES, n_gaits))
     x, y, z = q[:, 0], q[:, 1], q[:, 2]
@@ -182,7 +187,7 @@ def features_from_frames(frames: NDArray[np.float64], fps: float) -> NDArray[np.
     stride, cycle, _ = stride_and_cycle_components(q, fps, (fx, fz))
     out[27] = stride
     out[28] = cycle
-    return out[:, 0].copy() if single else np.ascontiguousarray(out.T)
+    return np.ascontiguousarray(out.T)
 
 
 def compute_features(gait: Gait) -> NDArray[np.float64]:
@@ -231,8 +236,11 @@ def compute_features_many(
             if len(chunk) == 1:
                 out[chunk[0]] = features_from_frames(items[chunk[0]].frames, fps)
                 continue
-            stacked = np.stack([items[i].frames for i in chunk])
-            out[chunk] = features_from_frames(stacked, fps)
+            # Straight into the computing layout: one strided copy per gait, no stacked copy.
+            q = np.empty((N_JOINTS, 3, len(chunk), n_frames))
+            for k, i in enumerate(chunk):
+                q[:, :, k, :] = items[i].frames.transpose(1, 2, 0)
+            out[chunk] = _features_from_components(q, fps)
     return out
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from service.core.gait import FEATURE_NAMES, Gait, compute_features, load_gait, synthesize_walk
 from service.core.gait.synth import WalkerParams
@@ -69,3 +70,21 @@ def test_the_same_walk_in_centimetres_gives_the_same_features(tmp_path: Path) ->
     # ...and without the unit, the lengths come out 100 times larger: the test can fail.
     raw = compute_features(Gait(frames=gait.frames * 100.0, fps=gait.fps))
     assert raw[FEATURE_NAMES.index("stride_length")] > 50.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    frames=arrays(
+        np.float64,
+        st.tuples(st.integers(2, 90), st.just(16), st.just(3)),
+        elements=st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False),
+    ),
+    fps=st.sampled_from([1.0, 7.5, 24.0, 30.0, 120.0, 1000.0]),
+)
+def test_any_valid_gait_gives_finite_features_without_warnings(
+    frames: np.ndarray, fps: float
+) -> None:
+    # filterwarnings=error turns any division by zero or invalid value into a failure.
+    f = compute_features(Gait(frames=frames, fps=fps))
+    assert f.shape == (29,)
+    assert np.isfinite(f).all()
