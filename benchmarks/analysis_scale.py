@@ -7,7 +7,7 @@ source measures
 * ``csv``:  ``read_responses_csv(path)`` (parse) and ``analyze(table, splits=100)`` (analyse);
 * ``rows``: ``ratings_from_rows(rows)`` over in-memory dicts (parse) and the same analysis,
 
-with wall time (``time.perf_counter``) and peak memory (``resource.getrusage`` max RSS of that
+with wall time (``time.perf_counter``) and peak memory (``VmHWM``, the peak resident size of that
 process; for ``rows`` the resident size of the rows themselves is reported apart and subtracted).
 Goal (issue 4): linear growth, 1 M ratings in under 10 s and under 1 GiB.
 
@@ -23,11 +23,11 @@ import itertools
 import json
 import os
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterable, Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
@@ -45,18 +45,18 @@ GOAL_SECONDS = 10.0
 GOAL_BYTES = 1 << 30
 
 
-def generate_rows(n_ratings: int, seed: int = 0) -> list[list[str]]:
-    """Rows of the responses export with a latent dominance per gait, about n_ratings of them."""
+def generate_rows(n_ratings: int, seed: int = 0) -> Iterator[list[str]]:
+    """Rows of the responses export with a latent dominance per gait, n_ratings of them."""
     rng = np.random.default_rng(seed)
     gaits = [(name, f"{name}_{i:03d}") for name, size, _ in DATASETS for i in range(size)]
     latent = rng.normal(size=len(gaits))
     loadings = np.array([-0.7, -0.9, 0.7, 0.85])
     start = datetime(2026, 12, 1, tzinfo=UTC)
-    rows: list[list[str]] = []
+    written = 0
     participant = 0
     trial = 0
     offsets = np.cumsum([0] + [size for _, size, _ in DATASETS])
-    while len(rows) < n_ratings:
+    while written < n_ratings:
         k = int(rng.integers(len(DATASETS)))
         _, size, per_person = DATASETS[k]
         shown = offsets[k] + rng.choice(size, size=per_person, replace=False)
@@ -69,24 +69,34 @@ def generate_rows(n_ratings: int, seed: int = 0) -> list[list[str]]:
             dataset, gait_id = gaits[g]
             watched = str(int(rng.integers(2500, 9000)))
             for item, value in zip(ITEMS, values.tolist(), strict=True):
-                rows.append([
+                if written == n_ratings:
+                    return
+                written += 1
+                yield [
                     pid, gait_id, dataset, item, str(value), str(trial), str(position),
                     "false", "", watched, when, "mturk", f"W{participant:07d}",
-                ])  # fmt: skip
+                ]  # fmt: skip
         participant += 1
-    return rows[:n_ratings]
 
 
-def write_csv(path: Path, rows: list[list[str]]) -> None:
+def write_csv(path: Path, rows: Iterable[list[str]]) -> None:
     with path.open("w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
         writer.writerow(COLUMNS)
         writer.writerows(rows)
 
 
-def current_rss_bytes() -> int:
-    with open("/proc/self/statm") as handle:
-        return int(handle.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+def memory_status_bytes(field: str) -> int:
+    """``VmRSS`` (now) or ``VmHWM`` (peak) of this process, from /proc/self/status.
+
+    ``VmHWM`` belongs to the process's own address space, so unlike ``getrusage``'s
+    ``ru_maxrss`` (kept across fork and exec) it does not include the parent's size at spawn.
+    """
+    with open("/proc/self/status") as handle:
+        for line in handle:
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) * 1024
+    raise RuntimeError(f"{field} not found in /proc/self/status")
 
 
 def worker(source: str, path: Path, splits: int) -> dict[str, Any]:
@@ -98,17 +108,17 @@ def worker(source: str, path: Path, splits: int) -> dict[str, Any]:
     if source == "rows":
         with path.open(newline="", encoding="utf-8") as handle:
             rows = list(csv.DictReader(handle))
-        baseline = current_rss_bytes()
+        baseline = memory_status_bytes("VmRSS")
         started = time.perf_counter()
         table = ratings_from_rows(rows)
     else:
-        baseline = current_rss_bytes()
+        baseline = memory_status_bytes("VmRSS")
         started = time.perf_counter()
         table = read_responses_csv(path)
     parsed = time.perf_counter()
     result = analyze(table, splits=splits, seed=0)
     finished = time.perf_counter()
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # kB on Linux
+    peak = memory_status_bytes("VmHWM")
     return {
         "source": source,
         "ratings": table.n_answers,
