@@ -7,8 +7,9 @@ source measures
 * ``csv``:  ``read_responses_csv(path)`` (parse) and ``analyze(table, splits=100)`` (analyse);
 * ``rows``: ``ratings_from_rows(rows)`` over in-memory dicts (parse) and the same analysis,
 
-with wall time (``time.perf_counter``) and peak memory (``VmHWM``, the peak resident size of that
-process; for ``rows`` the resident size of the rows themselves is reported apart and subtracted).
+with wall time (``time.perf_counter``), CPU time (``time.process_time``) and peak memory
+(``VmHWM``, the peak resident size of that process; for ``rows`` the resident size of the rows
+themselves is reported apart and subtracted).
 Goal (issue 4): linear growth, 1 M ratings in under 10 s and under 1 GiB.
 
 Run from the repository root: ``.venv/bin/python benchmarks/analysis_scale.py [--sizes ...]``.
@@ -109,15 +110,15 @@ def worker(source: str, path: Path, splits: int) -> dict[str, Any]:
         with path.open(newline="", encoding="utf-8") as handle:
             rows = list(csv.DictReader(handle))
         baseline = memory_status_bytes("VmRSS")
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         table = ratings_from_rows(rows)
     else:
         baseline = memory_status_bytes("VmRSS")
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         table = read_responses_csv(path)
-    parsed = time.perf_counter()
+    parsed, cpu_parsed = time.perf_counter(), time.process_time()
     result = analyze(table, splits=splits, seed=0)
-    finished = time.perf_counter()
+    finished, cpu_finished = time.perf_counter(), time.process_time()
     peak = memory_status_bytes("VmHWM")
     return {
         "source": source,
@@ -127,6 +128,10 @@ def worker(source: str, path: Path, splits: int) -> dict[str, Any]:
         "parse_s": parsed - started,
         "analyse_s": finished - parsed,
         "total_s": finished - started,
+        # CPU seconds of this process: less sensitive than wall time to a loaded machine.
+        "parse_cpu_s": cpu_parsed - cpu_started,
+        "analyse_cpu_s": cpu_finished - cpu_parsed,
+        "total_cpu_s": cpu_finished - cpu_started,
         "peak_rss_mb": peak / 2**20,
         "baseline_rss_mb": baseline / 2**20,
         "peak_above_baseline_mb": (peak - baseline) / 2**20,
@@ -162,7 +167,8 @@ def main() -> int:
                     f"{source:>4} {figures['ratings']:>9,} ratings:"
                     f" parse {figures['parse_s']:6.2f} s"
                     f"  analyse {figures['analyse_s']:6.2f} s  total {figures['total_s']:6.2f} s"
-                    f"  ({1e6 * figures['total_s'] / figures['ratings']:.2f} us/rating)"
+                    f"  ({1e6 * figures['total_s'] / figures['ratings']:.2f} us/rating;"
+                    f" CPU {figures['total_cpu_s']:.2f} s)"
                     f"  peak RSS {figures['peak_rss_mb']:7.1f} MiB"
                     f" ({figures['peak_above_baseline_mb']:.1f} above the input)",
                     flush=True,
