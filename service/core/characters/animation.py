@@ -181,12 +181,8 @@ def poses_at(
     k = frame_index(clock, bank.fps[index], bank.lengths[index]) + bank.offsets[index]
     poses: NDArray[np.float64] = bank.relative_frames[k]  # a fresh (N, 16, 3) array
     if headings is not None:
-        # A turn about +y mixes only x and z: x' = c x + s z, z' = -s x + c z (the matrix of
-        # ``_rotation_about_y`` written out, several times faster than a batched matmul).
-        angle = _position(headings, (n,), "headings")
-        c, s = np.cos(angle)[:, None], np.sin(angle)[:, None]
-        x, z = poses[:, :, 0].copy(), poses[:, :, 2].copy()
-        poses[:, :, 0] = c * x + s * z
-        poses[:, :, 2] = c * z - s * x
+        rotations = _rotation_about_y(_position(headings, (n,), "headings"))
+        # Row vectors: p' = R p for each joint is P R^T for the (16, 3) block of each character.
+        poses = np.matmul(poses, rotations.transpose(0, 2, 1))
     poses += roots[:, None, :]
     return poses
