@@ -139,6 +139,12 @@ def worker(source: str, path: Path, splits: int) -> dict[str, Any]:
     }
 
 
+def within_memory_goal(figures: dict[str, Any]) -> bool:
+    # For in-memory rows the input itself is not the analysis' memory: count what it adds.
+    key = "peak_above_baseline_mb" if figures["source"] == "rows" else "peak_rss_mb"
+    return float(figures[key]) < GOAL_BYTES / 2**20
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
@@ -190,10 +196,11 @@ def main() -> int:
         "largest_csv_total_s": csv_largest["total_s"],
         "largest_csv_peak_rss_mb": csv_largest["peak_rss_mb"],
         "goal_met": all(
-            float(r["total_s"]) < GOAL_SECONDS
-            and float(r["peak_above_baseline_mb" if r["source"] == "rows" else "peak_rss_mb"])
-            < GOAL_BYTES / 2**20
-            for r in largest
+            float(r["total_s"]) < GOAL_SECONDS and within_memory_goal(r) for r in largest
+        ),
+        # The same goal on CPU seconds, for runs on a machine shared with other work.
+        "goal_met_cpu": all(
+            float(r["total_cpu_s"]) < GOAL_SECONDS and within_memory_goal(r) for r in largest
         ),
     }
     print(json.dumps(summary))
