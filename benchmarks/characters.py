@@ -51,7 +51,12 @@ def main() -> int:
     position_of = {c.id: i for i, c in enumerate(candidates)}
     dt = 1.0 / 60.0
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}")
-    figures: dict[str, object] = {"benchmark": "characters", "paper_ms": PAPER_MS, "counts": {}}
+    figures: dict[str, object] = {
+        "benchmark": "characters",
+        "paper_ms": PAPER_MS,
+        "load_average_start": round(os.getloadavg()[0], 2),
+        "counts": {},
+    }
     for n in COUNTS:
         start = time.perf_counter()
         chosen = [
@@ -65,26 +70,29 @@ def main() -> int:
         heading = rng.uniform(-np.pi, np.pi, size=n)
         velocity = 1.3 * np.stack([np.sin(heading), np.zeros(n), np.cos(heading)], axis=1)
         starts = rng.uniform(0, 10, size=n)
-        times = []
+        times, cpu_times = [], []
         t = 10.0
         for _ in range(args.frames):
-            begin = time.perf_counter()
+            begin, cpu = time.perf_counter(), time.process_time()
             roots += velocity * dt
             poses = poses_at(bank, index, t, roots, start_times=starts, headings=heading)
             times.append(time.perf_counter() - begin)
+            cpu_times.append(time.process_time() - cpu)
             t += dt
         assert poses.shape == (n, 16, 3)
         ms = np.array(times) * 1e3
         row = {
             "mean_ms": round(float(ms.mean()), 4),
             "p99_ms": round(float(np.percentile(ms, 99)), 4),
+            "cpu_mean_ms": round(float(np.mean(cpu_times)) * 1e3, 4),
             "choose_ms_total": round(choose_ms, 2),
             "share_of_paper_frame": round(float(ms.mean()) / PAPER_MS, 4),
         }
         figures["counts"][str(n)] = row  # type: ignore[index]
         print(
             f"{n:6d} characters: frame update {row['mean_ms']:.3f} ms mean, "
-            f"{row['p99_ms']:.3f} ms p99 (paper, rendering included: {PAPER_MS} ms); "
+            f"{row['p99_ms']:.3f} ms p99, CPU {row['cpu_mean_ms']:.3f} ms "
+            f"(paper, rendering included: {PAPER_MS} ms); "
             f"choosing their gaits took {choose_ms:.1f} ms"
         )
     print(json.dumps(figures))
