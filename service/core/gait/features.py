@@ -68,6 +68,9 @@ _MOVING_JOINTS = np.array([_J["right_hand"], _J["left_hand"], _J["head"], _J["ri
 # Gaits are stacked into batches of about this many frames: big enough to amortise numpy's
 # per-call overhead, small enough for the working arrays to stay in the CPU cache.
 _BATCH_FRAMES = 4800
+# From this many frames in a batch on, the box volume is computed joint by joint (see
+# _box_volume): both ways give the same numbers, this is only about speed.
+_LOOP_FRAMES = 2048
 
 
 def _dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -125,22 +128,58 @@ def features_from_frames(frames: NDArray[np.float64], fps: float) -> NDArray[np.
     return out[0].copy() if single else out
 
 
+def _box_volume(
+    q: NDArray[np.float64], fx: NDArray[np.float64], fz: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Per-frame volume of the bounding box in the heading-aligned axes, shape (N, T).
+
+    Extents along forward f = (fx, 0, fz), up, and side f x up = (-fz, 0, fx): for each axis
+    max_j(p_j . a) - min_j(p_j . a) over the 16 joints.
+    """
+    x, y, z = q[:, 0], q[:, 1], q[:, 2]
+    height = y.max(axis=0) - y.min(axis=0)
+    if fx.size < _LOOP_FRAMES:
+        # Small inputs: a few whole-array operations (numpy's per-call cost dominates).
+        along = x * fx
+        along += z * fz
+        side = z * fx
+        side -= x * fz
+        box = along.max(axis=0) - along.min(axis=0)
+        box *= height
+        box *= side.max(axis=0) - side.min(axis=0)
+        return np.asarray(box)
+    # Large batches: running extremes joint by joint, so every operand stays in the cache
+    # instead of streaming (16, N, T) temporaries through memory.
+    proj = np.empty_like(fx)
+    term = np.empty_like(fx)
+    a_max = np.full_like(fx, -np.inf)
+    a_min = np.full_like(fx, np.inf)
+    s_max = np.full_like(fx, -np.inf)
+    s_min = np.full_like(fx, np.inf)
+    for j in range(x.shape[0]):
+        np.multiply(x[j], fx, out=proj)
+        proj += np.multiply(z[j], fz, out=term)
+        np.maximum(a_max, proj, out=a_max)
+        np.minimum(a_min, proj, out=a_min)
+        np.multiply(z[j], fx, out=proj)
+        proj -= np.multiply(x[j], fz, out=term)
+        np.maximum(s_max, proj, out=s_max)
+        np.minimum(s_min, proj, out=s_min)
+    a_max -= a_min
+    s_max -= s_min
+    a_max *= height
+    a_max *= s_max
+    return a_max
+
+
 def _features_from_components(q: NDArray[np.float64], fps: float) -> NDArray[np.float64]:
     """``features_from_frames`` on frames already in the (16, 3, N, T) layout; returns (N, 29)."""
     n_gaits, n_frames = q.shape[2:]
     out = np.empty((N_FEATURES, n_gaits))
-    x, y, z = q[:, 0], q[:, 1], q[:, 2]
 
     # 1. volume of the heading-aligned bounding box.
     fx, fz = heading_xz(q)
-    along = x * fx
-    along += z * fz
-    side = z * fx
-    side -= x * fz
-    box = along.max(axis=0) - along.min(axis=0)
-    box *= y.max(axis=0) - y.min(axis=0)
-    box *= side.max(axis=0) - side.min(axis=0)
-    out[0] = box.mean(axis=-1)
+    out[0] = _box_volume(q, fx, fz).mean(axis=-1)
 
     # 2-4. the angles of the triangle (neck, left shoulder, right shoulder). With u = l_sh - neck,
     # w = r_sh - neck and e = l_sh - r_sh = u - w, the three corner cross products all have the
@@ -163,25 +202,30 @@ def _features_from_components(q: NDArray[np.float64], fps: float) -> NDArray[np.
     out[5] = np.degrees(np.arctan2(_cross_norm(head, back), -_dot(head, back)).mean(axis=-1))
 
     # 7-10. distances to the root.
-    to_root = q[_DIST_JOINTS] - q[_J["root"]]
-    out[6:10] = np.sqrt(np.einsum("jc...,jc...->j...", to_root, to_root)).mean(axis=-1)
+    root = q[_J["root"]]
+    for k, joint in enumerate(_DIST_JOINTS):
+        to_root = q[joint] - root
+        out[6 + k] = np.sqrt(np.einsum("c...,c...->...", to_root, to_root)).mean(axis=-1)
 
     # 11-12. triangle areas.
     lhand = q[_J["left_hand"]]
     out[10] = 0.5 * _cross_norm(q[_J["right_hand"]] - lhand, neck - lhand).mean(axis=-1)
     lfoot = q[_J["left_foot"]]
-    out[11] = 0.5 * _cross_norm(q[_J["right_foot"]] - lfoot, q[_J["root"]] - lfoot).mean(axis=-1)
+    out[11] = 0.5 * _cross_norm(q[_J["right_foot"]] - lfoot, root - lfoot).mean(axis=-1)
 
     # 13-27. speed, acceleration and jerk magnitudes of hands, head and feet. The differences are
     # taken unscaled and each mean magnitude scaled once: mean|D^n p| fps^n = mean|D^n p fps^n|.
-    diff = q[_MOVING_JOINTS]
-    for order, rows in ((1, slice(12, 17)), (2, slice(17, 22)), (3, slice(22, 27))):
-        if n_frames > order:
-            diff = np.diff(diff, axis=-1)
-            magnitude = np.sqrt(np.einsum("jc...,jc...->j...", diff, diff))
-            out[rows] = magnitude.mean(axis=-1) * fps**order
-        else:
-            out[rows] = 0.0
+    # One joint at a time keeps the working arrays small enough for the CPU cache.
+    for k, joint in enumerate(_MOVING_JOINTS):
+        diff = q[joint]
+        for order in (1, 2, 3):
+            row = 12 + 5 * (order - 1) + k
+            if n_frames > order:
+                diff = diff[..., 1:] - diff[..., :-1]
+                magnitude = np.sqrt(np.einsum("c...,c...->...", diff, diff))
+                out[row] = magnitude.mean(axis=-1) * fps**order
+            else:
+                out[row] = 0.0
 
     # 28-29. stride length and gait-cycle time.
     stride, cycle, _ = stride_and_cycle_components(q, fps, (fx, fz))

@@ -120,9 +120,11 @@ def heading_xz(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.
 
 def _leg_length(q: NDArray[np.float64]) -> NDArray[np.float64]:
     """Mean hip-to-foot distance of each gait of a batch in the ``to_components`` layout, (N,)."""
-    legs = q[list(_HIPS)] - q[list(_FEET)]
-    per_leg = np.sqrt(np.einsum("fc...,fc...->f...", legs, legs)).mean(axis=-1)
-    return np.asarray(per_leg.mean(axis=0))
+    total = np.zeros(q.shape[2])
+    for hip, foot in zip(_HIPS, _FEET, strict=True):
+        leg = q[hip] - q[foot]
+        total += np.sqrt(np.einsum("c...,c...->...", leg, leg)).mean(axis=-1)
+    return total / 2.0
 
 
 def _strikes(
@@ -168,7 +170,10 @@ def _strikes(
     half_window = max(1, int(np.ceil(LOCAL_MIN_S * fps)))
     size = min(2 * half_window + 1, 2 * n_frames + 1)
     local_min = height <= minimum_filter1d(height, size=size, axis=-1, mode="nearest")
-    foot_i, gait_i, frame_i = np.nonzero(local_min & near_ground & slow)
+    # np.flatnonzero and integer division: several times faster than np.nonzero on 3-D masks.
+    flat = np.flatnonzero(local_min & near_ground & slow)
+    foot_i, rest = np.divmod(flat, height.shape[1] * n_frames)
+    gait_i, frame_i = np.divmod(rest, n_frames)
     if gait_i.size == 0:
         return foot_i, gait_i, frame_i, frame_i
 

@@ -286,6 +286,17 @@ def test_deterministic_and_batch_equals_single() -> None:
     assert compute_features_many([]).shape == (0, 29)
 
 
+def test_large_batches_give_the_same_numbers_as_single_gaits() -> None:
+    # 10 x 300 frames is past the size where the box volume is computed joint by joint.
+    gaits = [
+        synthesize_walk(WalkerParams(noise_sd=0.003, heading_deg=17.0 * i), n_frames=300, seed=i)
+        for i in range(10)
+    ]
+    many = compute_features_many(gaits, batch_size=10)
+    for i, gait in enumerate(gaits):
+        np.testing.assert_array_equal(many[i], compute_features(gait))
+
+
 def test_features_from_frames_accepts_one_clip_or_a_batch() -> None:
     gait = synthesize_walk(n_frames=45)
     one = features_from_frames(gait.frames, gait.fps)
