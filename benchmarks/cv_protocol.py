@@ -113,6 +113,11 @@ def main() -> int:
         ours2, t_ours2, _ = timed(repeated_cv, X, y, n_repeats=compare, n_jobs=2)
         gram, t_gram, c_gram = timed(repeated_cv, X, y, n_repeats=compare, engine="gram")
         full, t_full, _ = timed(repeated_cv, X, y, n_repeats=args.repeats, n_jobs=2)
+        gram_full, t_gram_full, _ = timed(
+            repeated_cv, X, y, n_repeats=args.repeats, n_jobs=2, engine="gram"
+        )
+        # Every out-of-fold prediction of every repeat, gram engine against the exact one.
+        gram_full_equal = bool(np.array_equal(gram_full.oof_predictions, full.oof_predictions))
         equal = bool(np.array_equal(ours1.fold_accuracies.ravel(), plain))
         equal_threads = bool(np.array_equal(ours2.fold_accuracies.ravel(), plain))
         equal_gram = bool(np.array_equal(gram.fold_accuracies.ravel(), plain))
@@ -138,6 +143,8 @@ def main() -> int:
             "cpu_speedup_gram_1thread": round(c_plain / c_gram, 2),
             "identical_fold_accuracies": equal and equal_threads and equal_prefix,
             "identical_fold_accuracies_gram": equal_gram,
+            "gram_2threads_s_full": round(t_gram_full, 2),
+            "identical_predictions_gram_vs_exact_full": gram_full_equal,
         }
         figures[f"levels{scheme}"] = row
         print(f"\n{scheme} levels, 10 folds x {compare} repeats (same splits for all):")
@@ -159,6 +166,10 @@ def main() -> int:
             f"  {args.repeats} repeats: plain {plain_full:.1f} s ({label}); repeated_cv exact "
             f"with 2 threads {t_full:.1f} s measured; first {compare} repeats identical: "
             f"{equal_prefix}"
+        )
+        print(
+            f"  gram engine, 2 threads, {args.repeats} repeats: {t_gram_full:.1f} s; every "
+            f"prediction identical to the exact engine's: {gram_full_equal}"
         )
         print(f"  accuracy {100 * full.mean_accuracy:.2f} % (sd {100 * full.sd_accuracy:.2f})")
     figures["load_average_end"] = round(os.getloadavg()[0], 2)
