@@ -367,12 +367,26 @@
 
   function loadStimulus(trial) {
     var url = trial.stimulus_url;
-    if (stimulusCache[url]) return Promise.resolve(stimulusCache[url]);
-    return request("GET", url).then(function (res) {
-      if (res.status !== 200) throw new Error("the animation could not be loaded: " + detailOf(res.body, res.status));
-      stimulusCache[url] = res.body;
-      return res.body;
-    });
+    if (!stimulusCache[url]) {
+      stimulusCache[url] = request("GET", url).then(function (res) {
+        if (res.status !== 200) {
+          delete stimulusCache[url];
+          throw new Error("the animation could not be loaded: " + detailOf(res.body, res.status));
+        }
+        return res.body;
+      });
+    }
+    return stimulusCache[url];
+  }
+
+  /* Fetch the next clip while this one plays, so the next trial starts without a wait. */
+  function prefetchAfter(index) {
+    for (var i = index + 1; i < trials.length; i++) {
+      if (!isAnswered(trials[i])) {
+        loadStimulus(trials[i]).catch(function () { /* shown when that trial comes */ });
+        return;
+      }
+    }
   }
 
   var shownAt = null;
@@ -408,6 +422,7 @@
         },
       });
       player.play();
+      prefetchAfter(index);
     }).catch(function (error) { fail(String(error.message || error)); });
   }
 
