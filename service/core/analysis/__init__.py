@@ -27,6 +27,13 @@ from service.core.analysis.scores import (
     levels5,
     normalise_scores,
 )
+from service.core.analysis.validation import (
+    PairedComparison,
+    ValidationGait,
+    ValidationResult,
+    participant_scores,
+    validate_levels,
+)
 
 __all__ = [
     "ITEMS",
@@ -40,10 +47,13 @@ __all__ = [
     "ExclusionRules",
     "GaitLabel",
     "GaitMeans",
+    "PairedComparison",
     "PrincipalComponents",
     "RatingsError",
     "RatingsTable",
     "SplitHalfResult",
+    "ValidationGait",
+    "ValidationResult",
     "adjective_correlations",
     "analyze",
     "apply_exclusions",
@@ -54,10 +64,12 @@ __all__ = [
     "levels3",
     "levels5",
     "normalise_scores",
+    "participant_scores",
     "principal_components",
     "ratings_from_rows",
     "read_responses_csv",
     "render_markdown",
     "spearman_brown",
     "split_half",
+    "validate_levels",
 ]
