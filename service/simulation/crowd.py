@@ -267,7 +267,9 @@ class _Crowd:
             sign_up |= {"assignment_id": f"{worker}-a", "hit_id": f"sim-{config.run_id}"}
         response = await self.request(
             client, "session", "POST", f"{base}/api/v1/studies/{config.study}/sessions",
-            json=sign_up, expect=(201,),
+            # 200 is the same worker resumed: what a retried sign-up gets if the first attempt
+            # was stored but its answer was lost on the way back.
+            json=sign_up, expect=(200, 201),
         )
         self.report.sessions_started += 1
         session = response.json()
