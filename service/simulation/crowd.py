@@ -276,6 +276,8 @@ class _Crowd:
         token = session["token"]
         bias = participant_bias(rng, config.model)
         for trial in session["trials"]:
+            if trial.get("answered"):
+                continue  # a resumed session: this answer is already stored
             items = trial.get("items") or []
             names = [str(item["name"]) for item in items]
             clip = urljoin(base + "/", str(trial["stimulus_url"]))
