@@ -24,6 +24,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
@@ -44,7 +45,6 @@ from service.core.gait import (  # noqa: E402
     random_walker_params,
     synthesize_walk,
 )
-from service.core.gait.synth import WalkerParams  # noqa: E402
 
 SHARED_DATA = Path(os.environ.get("DEMEANOR_SHARED_DATA", REPO.parent / "shared" / "data"))
 GOAL_GAITS_PER_S = 2000.0
@@ -78,8 +78,7 @@ def synthetic(n_gaits: int, n_frames: int, fps: float) -> list[Gait]:
     rng = np.random.default_rng(20261212)
     gaits = []
     for i in range(n_gaits):
-        p = random_walker_params(rng)
-        params = WalkerParams(**{**p.__dict__, "noise_sd": 0.003})
+        params = dataclasses.replace(random_walker_params(rng), noise_sd=0.003)
         gaits.append(synthesize_walk(params, n_frames=n_frames, fps=fps, seed=i))
     return gaits
 
@@ -151,10 +150,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     n300, n1200 = (128, 32) if args.quick else (512, 128)
     print(
         f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
-        f"{os.cpu_count()} logical CPUs (running on one thread)"
+        f"{os.cpu_count()} logical CPUs (running on one thread), "
+        f"load average {os.getloadavg()[0]:.1f}"
     )
     figures: dict[str, object] = {
         "benchmark": "features",
+        "load_average_1min": os.getloadavg()[0],
         "python": platform.python_version(),
         "numpy": np.__version__,
         "synthetic_300": bench_synthetic("300-frame gaits", synthetic(n300, 300, 30.0), rounds),

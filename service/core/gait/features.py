@@ -68,8 +68,8 @@ _MOVING_JOINTS = np.array([_J["right_hand"], _J["left_hand"], _J["head"], _J["ri
 # Gaits are stacked into batches of about this many frames: big enough to amortise numpy's
 # per-call overhead, small enough for the working arrays to stay in the CPU cache.
 _BATCH_FRAMES = 4800
-# From this many frames in a batch on, the box volume is computed joint by joint (see
-# _box_volume): both ways give the same numbers, this is only about speed.
+# From this many frames in a batch on, the box volume, distances and movement are computed joint
+# by joint (see _box_volume): both ways give the same numbers, this is only about speed.
 _LOOP_FRAMES = 2048
 
 
@@ -176,6 +176,7 @@ def _features_from_components(q: NDArray[np.float64], fps: float) -> NDArray[np.
     """``features_from_frames`` on frames already in the (16, 3, N, T) layout; returns (N, 29)."""
     n_gaits, n_frames = q.shape[2:]
     out = np.empty((N_FEATURES, n_gaits))
+    small = n_gaits * n_frames < _LOOP_FRAMES
 
     # 1. volume of the heading-aligned bounding box.
     fx, fz = heading_xz(q)
@@ -203,9 +204,13 @@ def _features_from_components(q: NDArray[np.float64], fps: float) -> NDArray[np.
 
     # 7-10. distances to the root.
     root = q[_J["root"]]
-    for k, joint in enumerate(_DIST_JOINTS):
-        to_root = q[joint] - root
-        out[6 + k] = np.sqrt(np.einsum("c...,c...->...", to_root, to_root)).mean(axis=-1)
+    if small:
+        to_root = q[_DIST_JOINTS] - root
+        out[6:10] = np.sqrt(np.einsum("jc...,jc...->j...", to_root, to_root)).mean(axis=-1)
+    else:
+        for k, joint in enumerate(_DIST_JOINTS):
+            to_root = q[joint] - root
+            out[6 + k] = np.sqrt(np.einsum("c...,c...->...", to_root, to_root)).mean(axis=-1)
 
     # 11-12. triangle areas.
     lhand = q[_J["left_hand"]]
@@ -215,17 +220,20 @@ def _features_from_components(q: NDArray[np.float64], fps: float) -> NDArray[np.
 
     # 13-27. speed, acceleration and jerk magnitudes of hands, head and feet. The differences are
     # taken unscaled and each mean magnitude scaled once: mean|D^n p| fps^n = mean|D^n p fps^n|.
-    # One joint at a time keeps the working arrays small enough for the CPU cache.
-    for k, joint in enumerate(_MOVING_JOINTS):
-        diff = q[joint]
+    # Large batches one joint at a time, so the working arrays stay in the CPU cache; small
+    # inputs all five joints at once (fewer numpy calls). Both give the same numbers.
+    groups = [_MOVING_JOINTS] if small else [np.array([j]) for j in _MOVING_JOINTS]
+    for k, joints in enumerate(groups):
+        rows = slice(12 + k, 12 + k + len(joints))
+        diff = q[joints]
         for order in (1, 2, 3):
-            row = 12 + 5 * (order - 1) + k
+            target = slice(rows.start + 5 * (order - 1), rows.stop + 5 * (order - 1))
             if n_frames > order:
                 diff = diff[..., 1:] - diff[..., :-1]
-                magnitude = np.sqrt(np.einsum("c...,c...->...", diff, diff))
-                out[row] = magnitude.mean(axis=-1) * fps**order
+                magnitude = np.sqrt(np.einsum("jc...,jc...->j...", diff, diff))
+                out[target] = magnitude.mean(axis=-1) * fps**order
             else:
-                out[row] = 0.0
+                out[target] = 0.0
 
     # 28-29. stride length and gait-cycle time.
     stride, cycle, _ = stride_and_cycle_components(q, fps, (fx, fz))
