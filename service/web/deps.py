@@ -16,7 +16,7 @@ from sqlalchemy.orm import Session
 from service.config import Settings
 from service.db.engine import begin_write
 
-__all__ = ["DbSession", "SettingsDep", "get_db", "get_settings_dep"]
+__all__ = ["MAX_CONCURRENT_SESSIONS", "DbSession", "SettingsDep", "get_db", "get_settings_dep"]
 
 _READ_ONLY_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
@@ -46,5 +46,14 @@ def get_settings_dep(request: Request) -> Settings:
     return settings
 
 
-DbSession = Annotated[Session, Depends(get_db, scope="function")]
+# At most this many requests of one process hold a database session at once; the others wait
+# without occupying a worker thread. It must stay below the thread pool (40 threads): a request
+# that holds SQLite's write lock (or a PostgreSQL row lock) needs a free thread to run its route
+# and its commit, and threads blocked on that lock must never be all there are. Measured: 50
+# concurrent sign-ups without this limit deadlocked until the pool timeout.
+MAX_CONCURRENT_SESSIONS = 16
+
+DbSession = Annotated[
+    Session, Depends(get_db, scope="function", max_concurrency=MAX_CONCURRENT_SESSIONS)
+]
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]

@@ -186,3 +186,77 @@ def test_two_processes_signing_up_at_once_stay_balanced(
         _check_balance(factory, slug, 30)
     finally:
         engine.dispose()
+
+
+def test_fifty_concurrent_http_sign_ups_against_a_real_server(
+    migrated_url: str, study_factory: Callable[..., str], tmp_path: Path
+) -> None:
+    """The whole stack: uvicorn on 127.0.0.1, the request-scoped session, the route."""
+    import socket
+    import time
+
+    import httpx
+    import uvicorn
+
+    from service.config import Settings
+    from service.web.app import create_app
+
+    engine = make_engine(migrated_url)
+    factory = make_sessionmaker(engine)
+    server: uvicorn.Server | None = None
+    thread: threading.Thread | None = None
+    try:
+        slug = study_factory(factory, "http", datasets=(("A", 12, 3), ("B", 6, 2)))
+        app = create_app(
+            Settings(database_url=migrated_url, embedded_worker=False, data_dir=tmp_path)
+        )
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = probe.getsockname()[1]
+        server = uvicorn.Server(
+            uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning")
+        )
+        thread = threading.Thread(target=server.run, daemon=True)
+        thread.start()
+        deadline = time.monotonic() + 30
+        while not server.started:
+            assert time.monotonic() < deadline, "uvicorn did not start"
+            time.sleep(0.05)
+        n = 50
+        barrier = threading.Barrier(n)
+        statuses: list[int] = []
+        errors: list[BaseException] = []
+
+        # One client (thread-safe, pooled): building 50 TLS-capable clients costs seconds.
+        http = httpx.Client(
+            base_url=f"http://127.0.0.1:{port}",
+            timeout=60,
+            limits=httpx.Limits(max_connections=n, max_keepalive_connections=n),
+        )
+
+        def sign_up(i: int) -> None:
+            try:
+                barrier.wait()
+                response = http.post(
+                    f"/api/v1/studies/{slug}/sessions",
+                    json={"platform": "mturk", "worker_id": f"H{i}", "assignment_id": f"A{i}"},
+                )
+                statuses.append(response.status_code)
+            except BaseException as exc:
+                errors.append(exc)
+
+        threads = [threading.Thread(target=sign_up, args=(i,)) for i in range(n)]
+        with http:
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+        assert errors == []
+        assert statuses == [201] * n
+        _check_balance(factory, slug, n)
+    finally:
+        if server is not None:
+            server.should_exit = True
+        if thread is not None:
+            thread.join(timeout=30)
+        engine.dispose()
