@@ -158,6 +158,7 @@
         trials = res.body.trials || [];
         saveRecord();
         markAnswered(trials);
+        flushPending(); // answers queued under an earlier token go out under this one
         return sendDemographics().then(function (ok) {
           if (!ok) return;
           if (record.stage === "trials") nextTrial(); else show("instructions");
@@ -249,13 +250,34 @@
     request("POST", sessionUrl("/trials/" + encodeURIComponent(id) + "/response"), record.pending[id])
       .then(function (res) {
         flushing = false;
-        if (res.status === 201 || res.status === 200 || res.status === 409) {
-          // 409: this trial already has a stored answer, which the server never overwrites.
+        if (res.status === 201 || res.status === 200) {
           delete record.pending[id];
           record.answered[id] = true;
           saveRecord();
           setStatus("Saved");
           flushPending();
+        } else if (res.status === 409) {
+          // Either this trial already has a stored answer (never overwritten: done), or the
+          // session or study takes no more answers: the server's state tells which.
+          var refusal = detailOf(res.body, res.status);
+          delete record.answered[id];
+          flushing = true; // hold the queue while asking
+          fetchState().then(function (known) {
+            flushing = false;
+            if (known && record.answered[id]) {
+              delete record.pending[id];
+              saveRecord();
+              flushPending();
+            } else if (known) {
+              fail("Your answer could not be stored: " + refusal);
+            }
+          });
+        } else if (res.status === 404 && /token/i.test(detailOf(res.body, 404))) {
+          // The token stopped working: sign the same worker up again (resumes the session);
+          // the queue is sent again under the new token.
+          delete record.token;
+          saveRecord();
+          createSession();
         } else {
           fail("Your answer could not be stored: " + detailOf(res.body, res.status));
         }
@@ -469,10 +491,16 @@
         saveRecord();
         showCompletion(res.body);
       } else if (res.status === 409) {
-        // The server still misses an answer: ask it which, and show that trial again.
+        // The server may still miss an answer: ask it which, and show that trial again.
+        var refusal = detailOf(res.body, res.status);
         record.answered = {};
         saveRecord();
-        fetchState().then(function (known) { if (known) nextTrial(); });
+        fetchState().then(function (known) {
+          if (!known) return;
+          var missing = trials.some(function (t) { return !isAnswered(t); });
+          // Nothing missing: the study itself refuses (closed meanwhile); say so, don't loop.
+          if (missing) nextTrial(); else fail(refusal);
+        });
       } else {
         fail(detailOf(res.body, res.status));
       }

@@ -545,3 +545,92 @@ def test_a_lost_session_token_resumes_by_worker_at_the_same_trial(
         ).fetchone()
     assert rows == [(first_id,)]
     assert participants == (1,)
+
+
+def _post_json(url: str, body: dict[str, Any]) -> int:
+    import urllib.error
+    import urllib.request
+
+    request = urllib.request.Request(
+        url, data=json.dumps(body).encode(), headers={"Content-Type": "application/json"}
+    )
+    try:
+        with urllib.request.urlopen(request, timeout=10) as response:
+            return int(response.status)
+    except urllib.error.HTTPError as exc:
+        return int(exc.code)
+
+
+def _start_first_trial(page: Any, live_server: LiveServer) -> None:
+    page.goto(f"{live_server.base_url}/s/demo")
+    _wait_step(page, "consent")
+    page.click("#consent-accept")
+    page.click("#demographics-form button[type=submit]")
+    page.click("#instructions-form button[type=submit]")
+
+
+def _token(page: Any) -> str:
+    key = f"demeanor:demo:direct:{_direct_worker_id(page)}"
+    return str(page.evaluate("key => JSON.parse(localStorage.getItem(key)).token", key))
+
+
+def test_an_answer_stored_elsewhere_first_is_kept_and_the_journey_goes_on(
+    browser: Any, live_server: LiveServer
+) -> None:
+    """Another tab of the same session answered clip 1 first: the page's different answer
+    gets a 409, the server's state confirms the trial is answered, and the journey moves on;
+    the stored answer is the first one, never overwritten."""
+    context = browser.new_context(viewport={"width": 900, "height": 1000})
+    try:
+        page = context.new_page()
+        install_paused_clock(page)
+        _start_first_trial(page, live_server)
+        trial_id, _ = _wait_trial_playing(page)
+        _watch_to_the_end(page)
+        ratings = _ratings_for(page, 1)
+        elsewhere = {name: 6 - value for name, value in ratings.items()}
+        if elsewhere == ratings:  # all 3s: make them differ
+            elsewhere = dict.fromkeys(ratings, 1)
+        url = f"{live_server.base_url}/api/v1/sessions/{_token(page)}/trials/{trial_id}/response"
+        assert _post_json(url, {"ratings": elsewhere, "watched_ms": 10_000}) == 201
+        _answer(page, ratings)
+        second_id, number = _wait_trial_playing(page)
+        assert number == 2 and second_id != trial_id
+        _advance_until(page, "document.body.getAttribute('data-pending') === '0'")
+        assert _step(page) == "trial"
+        worker_id = _direct_worker_id(page)
+    finally:
+        context.close()
+    with closing(sqlite3.connect(live_server.database_path)) as db:
+        stored = db.execute(
+            "SELECT a.ratings FROM answer a JOIN participant p ON p.id = a.participant_id "
+            "WHERE p.worker_id = ?",
+            (worker_id,),
+        ).fetchall()
+    assert [json.loads(r) for (r,) in stored] == [elsewhere]
+
+
+def test_a_study_closed_mid_journey_says_so_instead_of_looping(
+    browser: Any, live_server: LiveServer
+) -> None:
+    context = browser.new_context(viewport={"width": 900, "height": 1000})
+    try:
+        page = context.new_page()
+        install_paused_clock(page)
+        _start_first_trial(page, live_server)
+        _wait_trial_playing(page)
+        _watch_to_the_end(page)
+        with closing(sqlite3.connect(live_server.database_path)) as db:
+            db.execute("UPDATE study SET status = 'closed' WHERE slug = 'demo'")
+            db.commit()
+        try:
+            _answer(page, _ratings_for(page, 1))
+            _advance_until(page, "document.body.getAttribute('data-current-step') === 'error'")
+            assert "closed" in page.inner_text("#error-text")
+            assert page.get_attribute("body", "data-pending") == "1"  # kept, not dropped
+        finally:
+            with closing(sqlite3.connect(live_server.database_path)) as db:
+                db.execute("UPDATE study SET status = 'open' WHERE slug = 'demo'")
+                db.commit()
+    finally:
+        context.close()
