@@ -10,9 +10,11 @@ rounds, so that other work on a shared machine does not count.
 Three workloads: 300-frame synthetic gaits (30 fps), 1,200-frame synthetic gaits (120 fps) and
 every BVH clip in ../shared/data (parse + features). The floor is what any implementation must
 do: the three successive finite differences (np.diff three times) of the same frame arrays,
-one gait at a time. Features and floor are timed alternately, best of several rounds, so a busy
-machine slows both alike. Goal (issue 2): >= 2,000 gaits/s for 300-frame gaits and
-features time / floor time <= 5. The last line printed is one JSON object of the figures.
+one gait at a time (the strict floor, used for the goal); for comparison also on the stacked
+batches the batched features work on. Features and floor are timed alternately, best of
+several rounds, so a busy machine slows both alike. Goal (issue 2): >= 2,000 gaits/s for
+300-frame gaits and features time / floor time <= 5. The last line printed is one JSON object
+of the figures.
 """
 
 from __future__ import annotations
@@ -52,8 +54,19 @@ GOAL_RATIO = 5.0
 
 
 def floor(gaits: Sequence[Gait]) -> None:
+    """The strict floor: np.diff three times on each gait's own (T, 16, 3) array."""
     for gait in gaits:
         np.diff(np.diff(np.diff(gait.frames, axis=0), axis=0), axis=0)
+
+
+def floor_batched(gaits: Sequence[Gait]) -> None:
+    """The same differences on the stacked batches ``compute_features_many`` works on (the
+    gaits assembled into (n, T, 16, 3) arrays of about 4,800 frames, then np.diff three times).
+    Reported for comparison; the goal is judged against the strict ``floor``."""
+    size = max(1, 4800 // gaits[0].n_frames)
+    for start in range(0, len(gaits), size):
+        batch = np.stack([g.frames for g in gaits[start : start + size]])
+        np.diff(np.diff(np.diff(batch, axis=1), axis=1), axis=1)
 
 
 def alternate_best(
@@ -89,6 +102,7 @@ def bench_synthetic(label: str, gaits: list[Gait], rounds: int) -> dict[str, flo
             "batched": lambda: compute_features_many(gaits),
             "one_by_one": lambda: [compute_features(g) for g in gaits],
             "floor": lambda: floor(gaits),
+            "floor_batched": lambda: floor_batched(gaits),
         },
         rounds,
     )
@@ -101,11 +115,14 @@ def bench_synthetic(label: str, gaits: list[Gait], rounds: int) -> dict[str, flo
         "floor_gaits_per_s": n / times["floor"],
         "ratio": times["batched"] / times["floor"],
         "ratio_one_by_one": times["one_by_one"] / times["floor"],
+        "ratio_to_batched_floor": times["batched"] / times["floor_batched"],
     }
     print(
         f"{label}: {out['gaits_per_s']:,.0f} gaits/s batched "
         f"({out['gaits_per_s_one_by_one']:,.0f} one by one); floor {out['floor_gaits_per_s']:,.0f}"
-        f" gaits/s; features/floor = {out['ratio']:.2f} (one by one {out['ratio_one_by_one']:.2f})"
+        f" gaits/s; features/floor = {out['ratio']:.2f} (one by one {out['ratio_one_by_one']:.2f};"
+        f" batched against the floor on the same stacked batches "
+        f"{out['ratio_to_batched_floor']:.2f})"
     )
     return out
 

@@ -158,11 +158,6 @@ def _strikes(
     span = np.maximum(span, MIN_LIFT * leg_length[None, :, None])
     near_ground = lift <= GROUND_BAND * span
     mean_speed = step_speed.mean(axis=-1, keepdims=True)
-    # Slow: the foot comes to rest within +-SETTLE_S of the candidate (at heel contact the ankle
-    # is often still moving while it is already at its lowest).
-    settle = 2 * max(1, int(np.ceil(SETTLE_S * fps))) + 1
-    slow = minimum_filter1d(speed, size=min(settle, 2 * n_frames + 1), axis=-1, mode="nearest")
-    slow = slow <= SLOW_FRACTION * mean_speed
     # Swinging: lifted well off the ground, or moving faster than average clear of it (a clip
     # may begin with a foot already on its way down).
     swinging = (lift > LIFT_BAND * span) | ((speed > mean_speed) & ~near_ground)
@@ -171,9 +166,17 @@ def _strikes(
     size = min(2 * half_window + 1, 2 * n_frames + 1)
     local_min = height <= minimum_filter1d(height, size=size, axis=-1, mode="nearest")
     # np.flatnonzero and integer division: several times faster than np.nonzero on 3-D masks.
-    flat = np.flatnonzero(local_min & near_ground & slow)
+    flat = np.flatnonzero(local_min & near_ground)
     foot_i, rest = np.divmod(flat, height.shape[1] * n_frames)
     gait_i, frame_i = np.divmod(rest, n_frames)
+    # Slow: the foot comes to rest within +-SETTLE_S of the candidate (at heel contact the ankle
+    # is often still moving while it is already at its lowest). Checked on the few candidates
+    # only; clipping the window at the clip's ends is the "nearest" edge rule of a filter.
+    reach = max(1, int(np.ceil(SETTLE_S * fps)))
+    window = np.clip(frame_i[:, None] + np.arange(-reach, reach + 1), 0, n_frames - 1)
+    slowest = speed[foot_i[:, None], gait_i[:, None], window].min(axis=1, initial=np.inf)
+    slow = slowest <= SLOW_FRACTION * mean_speed[foot_i, gait_i, 0]
+    foot_i, gait_i, frame_i = foot_i[slow], gait_i[slow], frame_i[slow]
     if gait_i.size == 0:
         return foot_i, gait_i, frame_i, frame_i
 
