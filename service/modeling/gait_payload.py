@@ -1,10 +1,20 @@
 """Reading a gait sent as JSON (``POST /classify``) straight into numpy.
 
-The body is parsed with orjson and the joint array converted by one ``numpy.array`` call; the
-shape, finiteness, frame-count and fps checks are ``service.core.gait.validate_frames`` (one
-vectorised pass). Only when that fast path cannot decide (a ragged array, a string, ``null`` or
-a JSON ``true``/``false`` somewhere in the body) does a slow walk look for the first offending
-element, so that the message can name it.
+Two paths give the same result.
+
+* Fast path, for a single gait written compactly (no whitespace inside the joints array, as
+  orjson, ``JSON.stringify`` and most clients write it): the bytes of the ``joints`` value are
+  checked in C-speed bytes operations (its bracket-and-comma skeleton must be exactly that of a
+  T x 16 x 3 array, its numbers must follow JSON's number grammar) and read by numpy's float
+  parser in one call; the rest of the body, with the array cut out, is parsed by orjson. About
+  four times cheaper than building 14,000 Python floats.
+* General path: orjson parses the body and one ``numpy.array`` call converts the joints.
+
+Either way the shape, finiteness, frame-count and fps checks are
+``service.core.gait.validate_frames`` (one vectorised pass). Any doubt on the fast path sends
+the body to the general path; only when that cannot decide (a ragged array, a string, ``null``
+or a JSON ``true``/``false`` somewhere in the body) does a slow walk look for the first
+offending element, so that the message can name it.
 
 Accepted shape (INTERFACES.md)::
 
@@ -72,6 +82,11 @@ def parse_classify_body(body: bytes) -> ParsedBody:
     """
     if not body:
         raise GaitPayloadError("the body is empty; expected a JSON object with fps and joints")
+    fast = _fast_single_gait(body)
+    if fast is not None:
+        obj, joints = fast
+        gait = gait_from_payload(obj, joints_array=joints)
+        return ParsedBody(gaits=[gait], batch=False, ids=[_optional_id(obj)])
     try:
         obj = orjson.loads(body)
     except orjson.JSONDecodeError as exc:
@@ -111,7 +126,13 @@ def parse_classify_body(body: bytes) -> ParsedBody:
     return ParsedBody(gaits=[gait], batch=False, ids=[_optional_id(obj)])
 
 
-def gait_from_payload(obj: Any, *, where: str = "", check_bools: bool = True) -> Gait:
+def gait_from_payload(
+    obj: Any,
+    *,
+    where: str = "",
+    check_bools: bool = True,
+    joints_array: NDArray[np.float64] | None = None,
+) -> Gait:
     """Validate one gait object (already decoded from JSON) and build the canonical ``Gait``.
 
     Parameters
@@ -122,6 +143,8 @@ def gait_from_payload(obj: Any, *, where: str = "", check_bools: bool = True) ->
         Prefix for field names in messages (``"gaits[3]."`` inside a batch).
     check_bools : bool
         Look for booleans among the numbers (the caller may know there are none).
+    joints_array : ndarray, optional
+        The joints, already read by the fast path (``obj["joints"]`` is then a placeholder).
     """
     if not isinstance(obj, dict):
         raise GaitPayloadError(
@@ -145,8 +168,10 @@ def gait_from_payload(obj: Any, *, where: str = "", check_bools: bool = True) ->
         raise GaitPayloadError(
             f"{where}fps is {_show(fps)} (a JSON {_json_type(fps)}); expected a number > 0"
         )
-    joints = obj["joints"]
-    array = _joint_array(joints, where=where, check_bools=check_bools)
+    if joints_array is not None:
+        array = joints_array
+    else:
+        array = _joint_array(obj["joints"], where=where, check_bools=check_bools)
     try:
         frames, fps_value = validate_frames(array, fps)
     except GaitValidationError as exc:
@@ -156,6 +181,52 @@ def gait_from_payload(obj: Any, *, where: str = "", check_bools: bool = True) ->
     if "units" in obj:
         frames = frames * _unit_factor(obj["units"], where=where)
     return Gait(frames=frames, fps=fps_value, source="request")
+
+
+_JOINTS_KEY = b'"joints"'
+_NUMBER_BYTES = b"0123456789.-+eE"
+_WHITESPACE = b" \t\n\r"
+_BRACKETS_TO_SPACES = bytes.maketrans(b"[]", b"  ")
+# JSON's number grammar beyond what numpy's parser refuses, checked by counting bytes on a copy
+# with every digit as "1" and "E" as "e": a '+' only right after an exponent's 'e', a '.' only
+# between two digits. (A leading zero, as in "01", is the one leniency: it reads as 1.)
+_DIGITS_TO_ONE = bytes.maketrans(b"0123456789E", b"1111111111e")
+_FRAME_SKELETON = b"[" + b",".join([b"[,,]"] * N_JOINTS) + b"]"
+_PLACEHOLDER = b"0"
+
+
+def _fast_single_gait(body: bytes) -> tuple[dict[str, Any], NDArray[np.float64]] | None:
+    """(the body's object with joints = 0, the (T, 16, 3) joints), or None to take the general
+    path. Never raises: anything unusual is left to the general path and its messages."""
+    if body.count(_JOINTS_KEY) != 1:
+        return None
+    key = body.index(_JOINTS_KEY) + len(_JOINTS_KEY)
+    colon = len(body) - len(body[key:].lstrip(_WHITESPACE))
+    if body[colon : colon + 1] != b":":
+        return None
+    start = len(body) - len(body[colon + 1 :].lstrip(_WHITESPACE))
+    end = body.find(b"]]]", start)
+    if body[start : start + 3] != b"[[[" or end < 0:
+        return None
+    end += 3
+    segment = body[start:end]
+    skeleton = segment.translate(None, _NUMBER_BYTES)
+    n_frames = (len(skeleton) - 1) // (len(_FRAME_SKELETON) + 1)
+    if n_frames < 1 or skeleton != b"[" + b",".join([_FRAME_SKELETON] * n_frames) + b"]":
+        return None  # whitespace, strings, literals, a ragged or wrongly shaped array
+    digits = segment.translate(_DIGITS_TO_ONE)
+    pluses = digits.count(b"+")
+    if (pluses and pluses != digits.count(b"e+")) or digits.count(b".") != digits.count(b"1.1"):
+        return None
+    try:
+        values = np.loadtxt([segment.translate(_BRACKETS_TO_SPACES)], delimiter=",")
+        obj = orjson.loads(body[:start] + _PLACEHOLDER + body[end:])
+    except (ValueError, orjson.JSONDecodeError):
+        return None
+    joints = obj.get("joints") if isinstance(obj, dict) else None
+    if type(joints) is not int or joints != 0 or values.size != n_frames * N_JOINTS * 3:
+        return None
+    return obj, values.reshape(n_frames, N_JOINTS, 3)
 
 
 def _joint_array(joints: Any, *, where: str, check_bools: bool) -> NDArray[np.float64]:

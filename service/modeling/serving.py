@@ -166,11 +166,18 @@ class ActiveModelCache:
         self._model: LoadedModel | None = None
         self._checked_at = -float("inf")
 
+    def cached(self) -> LoadedModel | None:
+        """The model if it is loaded and checked within ``refresh_s``, else None (no I/O)."""
+        model = self._model
+        if model is not None and time.monotonic() - self._checked_at < self._refresh_s:
+            return model
+        return None
+
     def get(self) -> LoadedModel:
         """The active model; ``ServiceUnavailable`` (503) when none has been trained."""
         now = time.monotonic()
-        model = self._model
-        if model is not None and now - self._checked_at < self._refresh_s:
+        model = self.cached()
+        if model is not None:
             return model
         with self._lock:
             if self._model is not None and now - self._checked_at < self._refresh_s:

@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import orjson
 import pytest
 
 from service.core.gait import JOINT_NAMES
-from service.modeling.gait_payload import GaitPayloadError, parse_classify_body
+from service.modeling.gait_payload import (
+    GaitPayloadError,
+    _fast_single_gait,
+    parse_classify_body,
+)
 
 
 def _frames(n: int = 10, seed: int = 0) -> np.ndarray:
@@ -161,3 +167,68 @@ def test_bool_check_is_not_fooled_by_a_string_containing_true() -> None:
     frames = _frames()
     (gait,) = parse_classify_body(_body(joints=frames.tolist(), source="true story")).gaits
     np.testing.assert_array_equal(gait.frames, frames)
+
+
+def _general(body: bytes) -> np.ndarray:
+    obj = orjson.loads(body)
+    return np.array(obj["joints"], dtype=np.float64)
+
+
+@pytest.mark.parametrize("decimals", [None, 5, 2, 0])
+def test_fast_path_reads_exactly_what_the_general_path_reads(decimals: int | None) -> None:
+    frames = _frames(30, seed=5) * np.array([1e-7, 1.0, 1e6])  # exponents in the text
+    if decimals is not None:
+        frames = np.round(frames, decimals)
+    body = orjson.dumps({"fps": 30, "joints": frames.tolist(), "units": "m"})
+    fast = _fast_single_gait(body)
+    assert fast is not None  # compact bodies take the fast path
+    np.testing.assert_array_equal(fast[1], _general(body))
+    (gait,) = parse_classify_body(body).gaits
+    np.testing.assert_array_equal(gait.frames, _general(body))
+
+
+@pytest.mark.parametrize(
+    "numbers",
+    [b"1E-05", b"-0", b"0", b"7", b"1e5", b"-2.5E+3", b"0.0", b"123456789012"],
+)
+def test_fast_path_accepts_every_json_number_form(numbers: bytes) -> None:
+    text = b",".join([numbers] * 3)
+    joints = b"[" + b",".join([b"[" + b",".join([b"[" + text + b"]"] * 16) + b"]"] * 2) + b"]"
+    body = b'{"fps":30,"joints":' + joints + b"}"
+    fast = _fast_single_gait(body)
+    assert fast is not None
+    np.testing.assert_array_equal(fast[1], _general(body))
+
+
+@pytest.mark.parametrize(
+    "numbers",
+    [b"+1", b".5", b"1.", b"-.5", b"1.e5", b"1e", b"--1", b"1.2.3", b"0x1", b"nan", b"1+2"],
+)
+def test_fast_path_leaves_non_json_numbers_to_orjson(numbers: bytes) -> None:
+    text = b",".join([b"1", numbers, b"1"])
+    joints = b"[" + b",".join([b"[" + b",".join([b"[" + text + b"]"] * 16) + b"]"] * 2) + b"]"
+    body = b'{"fps":30,"joints":' + joints + b"}"
+    assert _fast_single_gait(body) is None
+    with pytest.raises(GaitPayloadError, match="not valid JSON"):
+        parse_classify_body(body)
+
+
+def test_fast_path_declines_what_it_cannot_prove() -> None:
+    frames = _frames(4)
+    spaced = json.dumps({"fps": 30, "joints": frames.tolist()}).encode()  # ", " separators
+    assert _fast_single_gait(spaced) is None
+    np.testing.assert_array_equal(parse_classify_body(spaced).gaits[0].frames, frames)
+    # a second "joints" (here inside a string) makes the cut ambiguous
+    tricky = orjson.dumps({"source": 'x"joints', "fps": 30, "joints": frames.tolist()})
+    assert _fast_single_gait(tricky) is None
+    np.testing.assert_array_equal(parse_classify_body(tricky).gaits[0].frames, frames)
+    # the rest of the body is still parsed strictly
+    broken = orjson.dumps({"fps": 30, "joints": frames.tolist()})[:-1] + b",}"
+    with pytest.raises(GaitPayloadError, match="not valid JSON"):
+        parse_classify_body(broken)
+    overflow = orjson.dumps({"fps": 30, "joints": frames.tolist()}).replace(
+        b"[[[", b"[[[1e999,0,0],[", 1
+    )
+    assert b"1e999" in overflow
+    with pytest.raises(GaitPayloadError):
+        parse_classify_body(overflow)

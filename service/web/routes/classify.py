@@ -39,6 +39,11 @@ __all__ = ["UPLOAD_SUFFIXES", "model_cache", "router"]
 router = APIRouter(tags=["classify"])
 
 UPLOAD_SUFFIXES = (".bvh", ".npy", ".json", ".csv")
+# Bodies up to this size are parsed and classified on the event loop (about a millisecond for
+# a 300-frame gait): a hop to the thread pool would cost more than it frees, since orjson and
+# the feature code hold the GIL anyway. Larger bodies (and BVH uploads) go to the thread pool
+# so that one big request cannot stall the other connections.
+INLINE_BODY_BYTES = 512 * 1024
 _DEFAULT_REFRESH_S = 1.0
 _cache_lock = threading.Lock()
 
@@ -149,11 +154,17 @@ async def classify(request: Request) -> Response:
     Multipart: one or more `file` fields (BVH, .npy, .json, .csv) with optional `skeleton`
     and `units` fields, read by the same importer as `demeanor import`.
     """
-    model = await run_in_threadpool(model_cache(request).get)
+    cache = model_cache(request)
+    # The pointer query runs at most every model_refresh_s; only then is the pool needed.
+    model = cache.cached()
+    if model is None:
+        model = await run_in_threadpool(cache.get)
     content_type = request.headers.get("content-type", "")
     if content_type.startswith("multipart/form-data"):
         return _json(await _classify_multipart(request, model))
     body = await request.body()
+    if len(body) <= INLINE_BODY_BYTES:
+        return _json(_classify_json(model, body))
     return _json(await run_in_threadpool(_classify_json, model, body))
 
 

@@ -1,0 +1,258 @@
+"""POST /classify throughput against the same server's trivial endpoint, in one run.
+
+Sets up a temporary SQLite database (migrated) holding a trained model: the five- and
+three-level classifiers fitted on 60 synthetic walks (engineer B's walker) labelled by the
+quintiles of a latent dominance of their walker parameters, stored and activated as a model
+version exactly as ``demeanor train`` stores one. Starts the real server (``uvicorn --factory
+service.web.app:create_app`` in a subprocess on 127.0.0.1, one worker, no embedded job worker),
+then drives two endpoints with the same body, a 300-frame gait at 30 fps as JSON:
+
+* ``POST /api/v1/echo-size``: reads the body and answers its length. The floor: everything a
+  request costs on this server (HTTP, routing, receiving the body) except the classification.
+* ``POST /classify``: parse (orjson into numpy), validate, 29 features, both SVMs, the answer.
+
+Closed loop: ``--clients`` threads, each with its own keep-alive ``httpx.Client``, send requests
+back to back until ``--requests`` have been answered; the endpoints alternate in ``--rounds``
+rounds after a warm-up, and the figures are per endpoint over all rounds. Coordinates are sent
+with 5 decimals (10 micrometres), as a motion-capture client would; ``--full-precision`` sends
+the 17 significant digits of float64 instead (a 2.5x larger body).
+
+Goal (issue 4): /classify at 70 % or more of the floor's requests per second.
+
+Run from the repository root: ``.venv/bin/python benchmarks/classify.py``. The last line printed
+is one JSON object of the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import orjson
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+from service.core.classifier import DominanceClassifier, to_level3  # noqa: E402
+from service.core.gait.features import (  # noqa: E402
+    FEATURE_NAMES,
+    FEATURE_VERSION,
+    compute_features_many,
+)
+from service.core.gait.synth import random_walker_params, synthesize_walk  # noqa: E402
+from service.db.engine import make_engine, make_sessionmaker, session_scope  # noqa: E402
+from service.db.migrate import migrate  # noqa: E402
+from service.db.repositories import models as model_rows  # noqa: E402
+from service.modeling.serving import dump_artifact  # noqa: E402
+
+LEVELS = np.array(["HS", "S", "N", "D", "HD"])
+POSTURE = {"speed": 1.0, "arm_swing_deg": 1.0, "trunk_lean_deg": -1.0, "head_pitch_deg": -1.0}
+
+
+def store_model(url: str, *, n_gaits: int = 60, seed: int = 0) -> int:
+    """Fit and store an active model version; returns its id."""
+    rng = np.random.default_rng(seed)
+    gaits = [
+        synthesize_walk(random_walker_params(rng), n_frames=150, fps=30.0, seed=i)
+        for i in range(n_gaits)
+    ]
+    features = compute_features_many(gaits)
+    params = np.array([[g.metadata["walker"][k] for k in POSTURE] for g in gaits])
+    z = (params - params.mean(axis=0)) / params.std(axis=0)
+    latent = z @ np.array(list(POSTURE.values()))
+    ranks = np.argsort(np.argsort(latent))
+    y5 = LEVELS[(ranks * 5) // n_gaits]
+    r = 2 * (latent - latent.min()) / (latent.max() - latent.min()) - 1
+    model5 = DominanceClassifier().fit(features, y5, scores=r)
+    model3 = DominanceClassifier().fit(features, to_level3(y5), scores=r)
+    artifact, digest = dump_artifact(
+        level5=model5, level3=model3, feature_names=list(FEATURE_NAMES)
+    )
+    engine = make_engine(url)
+    try:
+        with session_scope(make_sessionmaker(engine)) as session:
+            version = model_rows.add_model_version(
+                session,
+                artifact=artifact,
+                artifact_sha256=digest,
+                feature_version=FEATURE_VERSION,
+                feature_names=list(FEATURE_NAMES),
+                training_gait_ids=[f"bench_{i:03d}" for i in range(n_gaits)],
+                n_train=n_gaits,
+                metrics={"source": "benchmarks/classify.py synthetic walks"},
+            )
+            model_rows.activate_model_version(session, version.id)
+            return version.id
+    finally:
+        engine.dispose()
+
+
+def gait_body(n_frames: int, decimals: int | None) -> bytes:
+    gait = synthesize_walk(
+        random_walker_params(np.random.default_rng(7)), n_frames=n_frames, fps=30.0, seed=7
+    )
+    joints = gait.frames if decimals is None else np.round(gait.frames, decimals)
+    return orjson.dumps({"fps": gait.fps, "joints": joints.tolist()})
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def start_server(url: str, data_dir: Path, port: int) -> subprocess.Popen[bytes]:
+    env = {
+        **os.environ,
+        "DEMEANOR_DATABASE_URL": url,
+        "DEMEANOR_DATA_DIR": str(data_dir),
+        "DEMEANOR_EMBEDDED_WORKER": "false",
+        "DEMEANOR_MAX_BODY_BYTES": str(8 * 1024 * 1024),
+    }
+    command = [
+        sys.executable, "-m", "uvicorn", "--factory", "service.web.app:create_app",
+        "--host", "127.0.0.1", "--port", str(port), "--workers", "1",
+        "--log-level", "warning", "--no-access-log",
+    ]  # fmt: skip
+    process = subprocess.Popen(command, cwd=REPO_ROOT, env=env)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"the server exited with status {process.returncode}")
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
+                return process
+        except httpx.TransportError:
+            pass
+        time.sleep(0.2)
+    process.terminate()
+    raise RuntimeError("the server did not answer /healthz within 60 s")
+
+
+def drive(base: str, path: str, body: bytes, *, requests: int, clients: int) -> dict[str, Any]:
+    """Closed loop: ``clients`` threads send until ``requests`` answers; latencies in ms."""
+    remaining = [requests]
+    lock = threading.Lock()
+    latencies: list[float] = []
+    errors: list[str] = []
+    headers = {"content-type": "application/json"}
+
+    def client() -> None:
+        with httpx.Client(base_url=base, timeout=60) as http:
+            while True:
+                with lock:
+                    if remaining[0] <= 0:
+                        return
+                    remaining[0] -= 1
+                started = time.perf_counter()
+                response = http.post(path, content=body, headers=headers)
+                elapsed = time.perf_counter() - started
+                with lock:
+                    if response.status_code == 200:
+                        latencies.append(elapsed * 1000.0)
+                    else:
+                        errors.append(f"{response.status_code}: {response.text[:200]}")
+
+    threads = [threading.Thread(target=client) for _ in range(clients)]
+    started = time.perf_counter()
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    seconds = time.perf_counter() - started
+    if errors:
+        raise RuntimeError(f"{path}: {len(errors)} failed requests, first: {errors[0]}")
+    return {"seconds": seconds, "latencies": latencies}
+
+
+def summarise(runs: list[dict[str, Any]]) -> dict[str, float]:
+    latencies = np.concatenate([run["latencies"] for run in runs])
+    seconds = sum(run["seconds"] for run in runs)
+    return {
+        "requests": int(latencies.size),
+        "requests_per_s": float(latencies.size / seconds),
+        "p50_ms": float(np.percentile(latencies, 50)),
+        "p99_ms": float(np.percentile(latencies, 99)),
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--requests", type=int, default=400, help="per endpoint per round")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--clients", type=int, default=4, help="concurrent closed-loop clients")
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--warmup", type=int, default=40)
+    parser.add_argument("--full-precision", action="store_true",
+                        help="send float64 coordinates at 17 significant digits")
+    args = parser.parse_args()
+
+    with tempfile.TemporaryDirectory(prefix="demeanor-bench-classify-") as folder:
+        data_dir = Path(folder)
+        url = f"sqlite:///{data_dir / 'bench.db'}"
+        migrate(url)
+        version_id = store_model(url)
+        body = gait_body(args.frames, None if args.full_precision else 5)
+        port = free_port()
+        server = start_server(url, data_dir, port)
+        try:
+            base = f"http://127.0.0.1:{port}"
+            check = httpx.post(f"{base}/classify", content=body,
+                               headers={"content-type": "application/json"}, timeout=60)
+            check.raise_for_status()
+            if check.json()["model"]["id"] != version_id:
+                raise RuntimeError(f"the server answered with model {check.json()['model']}")
+            for path in ("/api/v1/echo-size", "/classify"):
+                drive(base, path, body, requests=args.warmup, clients=args.clients)
+            floor_runs, classify_runs = [], []
+            for _ in range(args.rounds):
+                floor_runs.append(drive(base, "/api/v1/echo-size", body,
+                                        requests=args.requests, clients=args.clients))
+                classify_runs.append(drive(base, "/classify", body,
+                                           requests=args.requests, clients=args.clients))
+        finally:
+            server.terminate()
+            server.wait(timeout=30)
+
+    floor = summarise(floor_runs)
+    classify = summarise(classify_runs)
+    ratio = classify["requests_per_s"] / floor["requests_per_s"]
+    figures = {
+        "benchmark": "classify",
+        "frames": args.frames,
+        "body_bytes": len(body),
+        "full_precision": args.full_precision,
+        "clients": args.clients,
+        "rounds": args.rounds,
+        "classify": classify,
+        "floor_echo_size": floor,
+        "ratio_of_floor": ratio,
+        "goal_ratio": 0.70,
+        "meets_goal": ratio >= 0.70,
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                    "load_avg_1m": os.getloadavg()[0]},
+    }
+    print(f"body: {args.frames} frames, {len(body):,} bytes; {args.clients} clients, "
+          f"{args.rounds} rounds x {args.requests} requests per endpoint")
+    for name, figure in (("echo-size (floor)", floor), ("/classify", classify)):
+        print(f"{name:>18}: {figure['requests_per_s']:8.1f} req/s   p50 {figure['p50_ms']:6.2f} ms"
+              f"   p99 {figure['p99_ms']:6.2f} ms")
+    print(f"/classify at {100 * ratio:.1f} % of the floor (goal: 70 %)")
+    print(json.dumps(figures))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
