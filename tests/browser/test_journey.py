@@ -127,6 +127,7 @@ def test_participant_journey_survives_reloads_and_a_lost_connection(
     page.click("#instructions-form button[type=submit]")
 
     given: dict[int, dict[str, int]] = {}
+    kinds: dict[int, str] = {}
     total = 0
     reloaded_between = reloaded_mid_clip = went_offline = False
     while True:
@@ -134,6 +135,8 @@ def test_participant_journey_survives_reloads_and_a_lost_connection(
         total = int(page.inner_text("#trial-total"))
         assert number == len(given) + 1, "a clip was skipped or repeated"
         assert trial_id not in given
+        kinds[trial_id] = str(page.get_attribute("#step-trial", "data-trial-kind"))
+        assert page.is_visible("#attention-instruction") == (kinds[trial_id] == "attention_check")
 
         if number == 3 and not reloaded_mid_clip:
             # Reload halfway through a clip: the same trial comes back, from its start.
@@ -192,10 +195,20 @@ def test_participant_journey_survives_reloads_and_a_lost_connection(
             "WHERE participant_id = ? ORDER BY trial_id",
             (participant_id,),
         ).fetchall()
+        checks = db.execute(
+            "SELECT t.id, t.kind, a.attention_passed FROM trial t JOIN answer a "
+            "ON a.trial_id = t.id WHERE t.participant_id = ? AND t.kind = 'attention_check'",
+            (participant_id,),
+        ).fetchall()
         n_trials = db.execute(
             "SELECT COUNT(*) FROM trial WHERE participant_id = ?", (participant_id,)
         ).fetchone()[0]
     assert n_trials == total
+    # The demo has one attention check; answered as instructed, it is flagged as passed.
+    assert [(i, kind) for i, kind in kinds.items() if kind != "rating"] == [
+        (checks[0][0], "attention_check")
+    ]
+    assert [passed for *_, passed in checks] == [1]
     assert sorted(trial_id for trial_id, *_ in rows) == sorted(given)  # each exactly once
     for trial_id, ratings_json, watched_ms, dropped_frames in rows:
         assert json.loads(ratings_json) == given[trial_id]
