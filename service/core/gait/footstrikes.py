@@ -44,6 +44,7 @@ LIFT_BAND: Final = 0.5
 # A strike's foot speed is below this fraction of the foot's mean speed over the clip (a foot's
 # mean speed is the walking speed: it is still in stance and about twice as fast in swing).
 SLOW_FRACTION: Final = 0.5
+# ...reached within +-SETTLE_S of the candidate (the ankle may still move at its lowest point).
 SETTLE_S: Final = 0.1
 # The smallest typical lift of a stepping foot, in leg lengths (an ankle rises ~0.1-0.2 leg
 # lengths in swing; 1-mm capture noise while standing stays far below this).
