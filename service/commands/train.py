@@ -108,10 +108,20 @@ def run(args: argparse.Namespace) -> int:
             runner = threading.Thread(target=system.run_now, args=(job_id,), daemon=True)
             runner.start()
         bar = ProgressBar(sys.stderr)
+        started = time.monotonic()
+        hinted = False
         while True:
             with session_scope(factory, write=False) as session:
                 job = job_rows.get_job(session, job_id)
             bar.update(job.progress, job.message)
+            if job.status == "queued" and not hinted and time.monotonic() - started > 10:
+                hinted = True
+                print(
+                    f"\njob {job_id} is still queued: is a worker running? (demeanor serve runs "
+                    "one unless DEMEANOR_EMBEDDED_WORKER=false; or python -m "
+                    "service.jobs.worker)",
+                    file=sys.stderr,
+                )
             if job.status in ("succeeded", "failed"):
                 break
             time.sleep(0.2)

@@ -22,11 +22,11 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.core.classifier.labels import LEVEL3_OF_LEVEL5, LEVELS5
 from service.core.gait import Gait
-from service.core.gait.features import FEATURE_VERSION, compute_features_many
+from service.core.gait.features import FEATURE_NAMES, FEATURE_VERSION, compute_features_many
 from service.db.engine import session_scope
 from service.db.models.ml import ModelVersion
 from service.db.repositories import models as model_rows
-from service.errors import ServiceUnavailable
+from service.errors import ServiceUnavailable, Unprocessable
 
 __all__ = [
     "ARTIFACT_FORMAT",
@@ -87,6 +87,12 @@ class LoadedModel:
         paper evaluates it) and ``score`` the continuous dominance estimate in [-1, 1].
         """
         features = np.atleast_2d(features)
+        if not np.isfinite(features).all():
+            row, column = np.argwhere(~np.isfinite(features))[0]
+            raise Unprocessable(
+                f"feature {FEATURE_NAMES[column]} of gait {row} is not finite; expected a walk "
+                "with joint positions in metres"
+            )
         levels = self.level5.predict(features)
         proba = self.level5.predict_proba(features)
         classes = [str(c) for c in self.level5.classes_]
@@ -110,9 +116,28 @@ class LoadedModel:
         return answers
 
     def classify(self, gaits: list[Gait]) -> list[dict[str, Any]]:
-        """Full /classify answers (with ``model``) for each gait, in order."""
+        """Full /classify answers (with ``model``) for each gait, in order.
+
+        Raises
+        ------
+        Unprocessable
+            When a gait's features are not finite (coordinates so large that speeds or
+            accelerations overflow): such a gait is not a walk in metres.
+        """
         info = self.info()
-        answers = self.classify_features(compute_features_many(gaits))
+        # Overflow is reported below as a client error, not as warnings in the server log.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            features = compute_features_many(gaits)
+        finite = np.isfinite(features)
+        if not finite.all():
+            row, column = np.argwhere(~finite)[0]
+            extent = float(np.abs(gaits[row].frames).max())
+            prefix = f"gait {row}: " if len(gaits) > 1 else ""
+            raise Unprocessable(
+                f"{prefix}feature {FEATURE_NAMES[column]} is not finite (coordinates reach "
+                f"{extent:.3g}); expected a walk with joint positions in metres"
+            )
+        answers = self.classify_features(features)
         for answer in answers:
             answer["model"] = info
         return answers

@@ -151,6 +151,17 @@ def test_each_malformed_gait_answers_422_naming_the_problem(served: TestClient, 
     assert expected in response.json()["detail"]
 
 
+def test_coordinates_too_large_for_the_features_answer_422(served: TestClient) -> None:
+    body = gait_body(n_frames=20)
+    huge = {"fps": 30, "joints": (np.array(body["joints"]) * 1e200).tolist()}
+    response = served.post("/classify", json=huge)
+    assert response.status_code == 422
+    assert "is not finite (coordinates reach" in response.json()["detail"]
+    batch = served.post("/classify", json={"gaits": [body, huge]})
+    assert batch.status_code == 422
+    assert batch.json()["detail"].startswith("gait 1: feature ")
+
+
 def test_body_over_the_limit_answers_413(served: TestClient) -> None:
     body = orjson.dumps(gait_body(n_frames=3000))
     assert len(body) > 2_000_000
