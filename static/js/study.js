@@ -553,6 +553,8 @@
     if (config.demographics) show("demographics"); else createSession();
   });
 
+  $("consent-decline").addEventListener("click", function () { show("declined"); });
+
   $("age-undisclosed").addEventListener("change", function () {
     $("age").disabled = this.checked;
   });

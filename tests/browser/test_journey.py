@@ -647,3 +647,19 @@ def test_a_study_closed_mid_journey_says_so_instead_of_looping(
                 db.commit()
     finally:
         context.close()
+
+
+def test_declining_consent_records_nothing(browser: Any, live_server: LiveServer) -> None:
+    context = browser.new_context(viewport={"width": 360, "height": 740})
+    try:
+        page = context.new_page()
+        page.goto(f"{live_server.base_url}/s/demo?PROLIFIC_PID=PDECLINE")
+        _wait_step(page, "consent")
+        page.click("#consent-decline")
+        _wait_step(page, "declined")
+        assert "nothing was recorded" in page.inner_text("#step-declined")
+    finally:
+        context.close()
+    with closing(sqlite3.connect(live_server.database_path)) as db:
+        found = db.execute("SELECT COUNT(*) FROM participant WHERE worker_id = 'PDECLINE'")
+        assert found.fetchone() == (0,)
