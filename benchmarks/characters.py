@@ -1,7 +1,7 @@
 """Frame update time of Algorithm 1's runtime for 1 to 10,000 characters.
 
 A bank of 20 synthetic walks (engineer B's walker, 300 frames at 30 fps) labelled at random;
-each character gets a gait of a random level through ``choose_character_gait`` and walks in a
+each character gets a gait of a random level through ``choose_character_gaits`` and walks in a
 straight line. A frame update is one navigation step (root positions advanced by each
 character's velocity) plus ``poses_at`` for every character: the poses a renderer would draw.
 The paper's Table 3 reports about 11.5 ms a frame for 1 to 100 characters, rendering included;
@@ -25,7 +25,7 @@ from service.core.characters import (
     LEVELS5,
     CandidateGait,
     GaitBank,
-    choose_character_gait,
+    choose_character_gaits,
     poses_at,
 )
 from service.core.gait.synth import random_walker_params, synthesize_walk
@@ -59,10 +59,8 @@ def main() -> int:
     }
     for n in COUNTS:
         start = time.perf_counter()
-        chosen = [
-            choose_character_gait(candidates, LEVELS5[int(rng.integers(5))], seed=rng)
-            for _ in range(n)
-        ]
+        levels = [LEVELS5[int(i)] for i in rng.integers(5, size=n)]
+        chosen = choose_character_gaits(candidates, levels, seed=rng)
         choose_ms = (time.perf_counter() - start) * 1e3
         index = np.array([position_of[c.id] for c in chosen])
         roots = rng.uniform(-50, 50, size=(n, 3))

@@ -16,6 +16,7 @@ from service.core.characters import (
     GaitBank,
     NoQualifyingGaitError,
     choose_character_gait,
+    choose_character_gaits,
     frame_index,
     pose_at,
     poses_at,
@@ -305,3 +306,25 @@ def test_poses_put_the_root_on_its_position_and_turn_rigidly(seed, n, t):
         np.linalg.norm(straight - roots[:, None], axis=2),
         atol=1e-9,
     )
+
+
+# --- many characters at once -------------------------------------------------------------------
+
+
+def test_batch_choice_gives_each_character_a_qualifying_gait_of_its_level(pool):
+    levels = ["HS", "D", "HS", "N"] * 250
+    chosen = choose_character_gaits(pool, levels, max_speed=1.3, seed=9)
+    assert [c.level5 for c in chosen] == levels
+    assert all(c.walking_speed <= 1.3 for c in chosen)
+    assert chosen == choose_character_gaits(pool[::-1], levels, max_speed=1.3, seed=9)
+    hs = Counter(c.id for c, level in zip(chosen, levels, strict=True) if level == "HS")
+    assert set(hs) == {"hs1", "hs2"}  # hs3 walks at 1.5 m/s
+    assert chisquare(list(hs.values())).pvalue > 0.001
+
+
+def test_batch_choice_fails_like_a_single_choice(pool):
+    assert choose_character_gaits(pool, []) == []
+    with pytest.raises(NoQualifyingGaitError, match="no gait is labelled HD"):
+        choose_character_gaits(pool, ["HS", "HD"], seed=0)
+    with pytest.raises(ValueError, match="max_speed is -2"):
+        choose_character_gaits(pool, ["HS"], max_speed=-2)

@@ -7,6 +7,7 @@ from service.core.characters.choosing import (
     NoQualifyingGaitError,
     Requirement,
     choose_character_gait,
+    choose_character_gaits,
     walking_speed,
 )
 
@@ -17,6 +18,7 @@ __all__ = [
     "NoQualifyingGaitError",
     "Requirement",
     "choose_character_gait",
+    "choose_character_gaits",
     "frame_index",
     "pose_at",
     "poses_at",

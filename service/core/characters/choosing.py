@@ -16,6 +16,7 @@ __all__ = [
     "NoQualifyingGaitError",
     "Requirement",
     "choose_character_gait",
+    "choose_character_gaits",
     "walking_speed",
 ]
 
@@ -133,12 +134,29 @@ def choose_character_gait(
     G = {G_i | d_i = d and f(G_i)}, then one element of G uniformly at random. Candidates are
     ordered by id before drawing so the choice depends only on the seed and the set of gaits.
     """
+    _check_max_speed(max_speed)
+    qualifying = _qualifying(candidates, level, requirement, max_speed)
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    return qualifying[int(rng.integers(len(qualifying)))]
+
+
+def _check_max_speed(max_speed: float | None) -> None:
+    if max_speed is None:
+        return
+    if isinstance(max_speed, bool) or not isinstance(max_speed, int | float | np.number):
+        raise ValueError(f"max_speed is {max_speed!r}; expected a number of m/s")
+    if not np.isfinite(max_speed) or max_speed < 0:
+        raise ValueError(f"max_speed is {max_speed!r}; expected a finite number >= 0 (m/s)")
+
+
+def _qualifying(
+    candidates: Sequence[CandidateGait],
+    level: str,
+    requirement: Requirement | None,
+    max_speed: float | None,
+) -> list[CandidateGait]:
+    """G = {G_i | d_i = level and f(G_i)}, ordered by id; raises when it is empty."""
     _check_level(level)
-    if max_speed is not None:
-        if isinstance(max_speed, bool) or not isinstance(max_speed, int | float | np.number):
-            raise ValueError(f"max_speed is {max_speed!r}; expected a number of m/s")
-        if not np.isfinite(max_speed) or max_speed < 0:
-            raise ValueError(f"max_speed is {max_speed!r}; expected a finite number >= 0 (m/s)")
     of_level = sorted((c for c in candidates if c.level5 == level), key=lambda c: c.id)
     qualifying = [
         c
@@ -148,8 +166,42 @@ def choose_character_gait(
     ]
     if not qualifying:
         raise NoQualifyingGaitError(_explain(candidates, of_level, level, max_speed, requirement))
+    return qualifying
+
+
+def choose_character_gaits(
+    candidates: Sequence[CandidateGait],
+    levels: Sequence[str],
+    *,
+    requirement: Requirement | None = None,
+    max_speed: float | None = None,
+    seed: int | np.random.Generator | None = None,
+) -> list[CandidateGait]:
+    """``choose_character_gait`` for many characters at once, one desired level each.
+
+    The qualifying set of each level is built once and all draws are made in one call, so a
+    crowd of 10,000 characters is cheap. Each character's gait is uniform among the qualifying
+    gaits of its level and the draws are independent, as with repeated single choices; the
+    same seed gives the same list, though not draw-for-draw the same as calling
+    ``choose_character_gait`` in a loop.
+
+    Raises
+    ------
+    ValueError, NoQualifyingGaitError
+        As ``choose_character_gait``, for the first level that has no qualifying gait.
+    """
+    wanted = list(levels)
+    if not wanted:
+        return []
+    _check_max_speed(max_speed)
+    pools = {
+        level: _qualifying(candidates, level, requirement, max_speed)
+        for level in dict.fromkeys(wanted)
+    }
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-    return qualifying[int(rng.integers(len(qualifying)))]
+    sizes = np.array([len(pools[level]) for level in wanted])
+    draws = rng.integers(0, sizes)
+    return [pools[level][int(i)] for level, i in zip(wanted, draws, strict=True)]
 
 
 def _explain(
