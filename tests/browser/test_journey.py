@@ -663,3 +663,50 @@ def test_declining_consent_records_nothing(browser: Any, live_server: LiveServer
     with closing(sqlite3.connect(live_server.database_path)) as db:
         found = db.execute("SELECT COUNT(*) FROM participant WHERE worker_id = 'PDECLINE'")
         assert found.fetchone() == (0,)
+
+
+def test_a_worker_returning_in_another_browser_resumes_where_they_were(
+    browser: Any, live_server: LiveServer
+) -> None:
+    """Prolific participant answers two clips, then opens the link in a fresh browser (no
+    local state): after consent they are at clip 3 of the same session."""
+    link = f"{live_server.base_url}/s/demo?PROLIFIC_PID=PTWOBROWSERS&STUDY_ID=S&SESSION_ID=X"
+    first = browser.new_context(viewport={"width": 900, "height": 1000})
+    second = browser.new_context(viewport={"width": 900, "height": 1000})
+    try:
+        page = first.new_page()
+        install_paused_clock(page)
+        page.goto(link)
+        _wait_step(page, "consent")
+        page.click("#consent-accept")
+        page.click("#demographics-form button[type=submit]")
+        page.click("#instructions-form button[type=submit]")
+        answered = []
+        for number in (1, 2):
+            trial_id, _ = _wait_trial_playing(page)
+            _watch_to_the_end(page)
+            _answer(page, _ratings_for(page, number))
+            answered.append(trial_id)
+        third_id, _ = _wait_trial_playing(page)
+        _advance_until(page, "document.body.getAttribute('data-pending') === '0'")
+        total = int(page.inner_text("#trial-total"))
+
+        other = second.new_page()
+        install_paused_clock(other)
+        other.goto(link)
+        _wait_step(other, "consent")
+        other.click("#consent-accept")
+        other.click("#demographics-form button[type=submit]")
+        other.click("#instructions-form button[type=submit]")
+        resumed_id, number = _wait_trial_playing(other)
+        assert (resumed_id, number) == (third_id, 3)
+        assert int(other.inner_text("#trial-total")) == total
+        assert other.evaluate("document.getElementById('progress').value") == 2
+    finally:
+        first.close()
+        second.close()
+    with closing(sqlite3.connect(live_server.database_path)) as db:
+        participants = db.execute(
+            "SELECT COUNT(*) FROM participant WHERE worker_id = 'PTWOBROWSERS'"
+        ).fetchone()
+    assert participants == (1,)
