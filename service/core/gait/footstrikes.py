@@ -56,6 +56,8 @@ TIE_TOLERANCE: Final = 1e-3
 # Below this root speed (m/s) a clip is treated as standing: stride 0 m, cycle 0 s.
 STANDING_SPEED: Final = 0.05
 GRAVITY: Final = 9.81
+# The leg length that scales the strike thresholds is averaged over every 4th frame.
+_SCALE_STEP: Final = 4
 
 CYCLE_METHODS: Final = ("strikes", "foot_distance", "speed", "standing")
 
@@ -119,11 +121,15 @@ def heading_xz(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.
     return -dz / norm, dx / norm
 
 
-def _leg_length(q: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Mean hip-to-foot distance of each gait of a batch in the ``to_components`` layout, (N,)."""
+def _leg_length(q: NDArray[np.float64], step: int = 1) -> NDArray[np.float64]:
+    """Mean hip-to-foot distance of each gait of a batch in the ``to_components`` layout, (N,).
+
+    ``step`` > 1 averages every step-th frame only: enough for a size scale (the strike
+    thresholds), and cheaper.
+    """
     total = np.zeros(q.shape[2])
     for hip, foot in zip(_HIPS, _FEET, strict=True):
-        leg = q[hip] - q[foot]
+        leg = q[hip, :, :, ::step] - q[foot, :, :, ::step]
         total += np.sqrt(np.einsum("c...,c...->...", leg, leg)).mean(axis=-1)
     return total / 2.0
 
@@ -278,8 +284,8 @@ def stride_and_cycle_components(
     """
     n_gaits, n_frames = q.shape[2:]
     feet = q[list(_FEET)]  # (2, 3, N, T)
-    leg_length = _leg_length(q)
-    foot_i, gait_i, frame_i, lowest = _strikes(feet, fps, leg_length)
+    scale = _leg_length(q, _SCALE_STEP)
+    foot_i, gait_i, frame_i, lowest = _strikes(feet, fps, scale)
 
     stride: NDArray[np.float64] = np.zeros(n_gaits)
     cycle: NDArray[np.float64] = np.zeros(n_gaits)
@@ -306,7 +312,7 @@ def stride_and_cycle_components(
     sub = q[:, :, todo]
     fx, fz = forward if forward is not None else heading_xz(q)
     fx, fz = fx[todo], fz[todo]
-    leg_length = leg_length[todo]
+    leg_length = _leg_length(sub)
     d = (sub[_FEET[0], 0] - sub[_FEET[1], 0]) * fx + (sub[_FEET[0], 2] - sub[_FEET[1], 2]) * fz
     # Each extremum is the centre of the frames within TIE_TOLERANCE leg lengths of it (exact
     # data can have a flat extremum, e.g. double support); it is a true extremum when that run
@@ -363,7 +369,7 @@ def detect_foot_strikes(gait: Gait) -> dict[str, NDArray[np.intp]]:
     where the foot's height reaches a local minimum while its speed is low).
     """
     q = to_components(gait.frames[None])
-    foot_i, _, frame_i, _ = _strikes(q[list(_FEET)], gait.fps, _leg_length(q))
+    foot_i, _, frame_i, _ = _strikes(q[list(_FEET)], gait.fps, _leg_length(q, _SCALE_STEP))
     return {"left": frame_i[foot_i == 0], "right": frame_i[foot_i == 1]}
 
 
