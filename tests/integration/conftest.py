@@ -165,6 +165,8 @@ def create_test_study(
 
     Commits through ``factory`` (a real or the transactional sessionmaker) and returns the slug.
     """
+    import zlib
+
     import numpy as np
 
     from service.core.gait.synth import random_walker_params, synthesize_walk
@@ -172,7 +174,7 @@ def create_test_study(
     from service.db.engine import session_scope
     from service.studies.setup import DatasetSpec, add_gaits, create_study
 
-    rng = np.random.default_rng(abs(hash(slug)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(slug.encode()))  # stable across runs
     with session_scope(factory) as session:
         create_study(
             session,

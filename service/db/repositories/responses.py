@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from datetime import datetime
 from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.db.models.study import Answer, Participant, SessionToken, Stimulus, Trial
+from service.db.models.study import Answer, Participant, SessionToken, Trial
 
 __all__ = [
     "add_token",
@@ -20,8 +19,6 @@ __all__ = [
     "get_trial",
     "insert_answer",
     "participant_trials",
-    "stimulus_ids_for",
-    "touch",
 ]
 
 
@@ -95,19 +92,3 @@ def insert_answer(session: Session, answer: Answer) -> Answer | None:
     except IntegrityError:
         return None
     return answer
-
-
-def stimulus_ids_for(session: Session, participant_id: int) -> list[int]:
-    return [
-        int(s)
-        for s in session.scalars(
-            select(Stimulus.id)
-            .join(Trial, Trial.stimulus_id == Stimulus.id)
-            .where(Trial.participant_id == participant_id)
-            .order_by(Trial.position)
-        )
-    ]
-
-
-def touch(participant: Participant, now: datetime) -> None:
-    participant.last_active_at = now
