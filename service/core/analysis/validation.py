@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import stats
 
 from service.core.analysis.exclusions import ExclusionRules, apply_exclusions
 from service.core.analysis.items import ITEMS, LEVELS5, PAPER_WEIGHTS
@@ -140,6 +139,8 @@ def _paired(a: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[float, floa
     difference = b - a
     if float(np.ptp(difference)) == 0.0:  # zero variance: scipy would warn and divide by 0
         return float(difference[0]), math.nan, math.nan
+    from scipy import stats  # here, not at import: scipy.stats costs ~50 MB and 0.3 s to load
+
     result = stats.ttest_rel(b, a)
     return float(difference.mean()), float(result.statistic), float(result.pvalue)
 
