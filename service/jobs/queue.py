@@ -33,19 +33,20 @@ def postgres_dsn(database_url: str) -> str:
     return url.set(drivername="postgresql").render_as_string(hide_password=False)
 
 
-def make_huey(settings: Settings) -> Huey:
-    """Build the queue named by ``settings.queue_backend`` (see ``QUEUE_BACKENDS``)."""
+def make_huey(settings: Settings, *, name: str = _QUEUE_NAME) -> Huey:
+    """Build the queue named by ``settings.queue_backend`` (see ``QUEUE_BACKENDS``).
+
+    ``name`` separates queues sharing one Redis or PostgreSQL server (tests use their own).
+    """
     backend = settings.queue_backend
     if backend == "sqlite":
         folder = Path(settings.data_dir)
         folder.mkdir(parents=True, exist_ok=True)
-        return SqliteHuey(_QUEUE_NAME, filename=str(folder / QUEUE_FILE_NAME), results=False)
+        return SqliteHuey(name, filename=str(folder / QUEUE_FILE_NAME), results=False)
     if backend == "redis":
-        return RedisHuey(_QUEUE_NAME, url=settings.redis_url, results=False)
+        return RedisHuey(name, url=settings.redis_url, results=False)
     if backend == "postgres":
-        return PostgresHuey(
-            _QUEUE_NAME, dsn=postgres_dsn(settings.database_url), results=False
-        )
+        return PostgresHuey(name, dsn=postgres_dsn(settings.database_url), results=False)
     if backend == "memory":
-        return MemoryHuey(_QUEUE_NAME, results=False)
+        return MemoryHuey(name, results=False)
     raise ValueError(f"queue_backend is {backend!r}; allowed: {list(QUEUE_BACKENDS)}")

@@ -225,3 +225,28 @@ def test_queue_backends_and_their_errors(tmp_path: Path) -> None:
     assert type(make_huey(Settings(queue_backend="memory", data_dir=tmp_path))).__name__ == (
         "MemoryHuey"
     )
+
+
+def test_shared_queue_backends_deliver_jobs(
+    database_kind: str, migrated_url: str, factory: sessionmaker[Session], tmp_path: Path
+) -> None:
+    """The scale-out backends: a job enqueued on Redis (and, with a PostgreSQL application
+    database, on PostgreSQL) is delivered and run."""
+    import secrets
+
+    backends = ["redis", "postgres"] if database_kind == "postgres" else ["redis"]
+    for backend in backends:
+        settings = Settings(database_url=migrated_url, queue_backend=backend, data_dir=tmp_path)
+        huey = make_huey(settings, name=f"test-{secrets.token_hex(4)}")
+        try:
+            huey.flush()
+            system = JobSystem(huey, factory, handlers={"echo": Recorder()})
+            job_id = system.submit("echo", {"value": 21})
+            task = huey.dequeue()
+            assert task is not None, backend
+            huey.execute(task)
+            assert _job(factory, job_id).result == {"echo": 21}, backend
+            assert huey.dequeue() is None
+        finally:
+            huey.flush()
+            huey.storage.close()
