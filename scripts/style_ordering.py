@@ -150,7 +150,8 @@ def render(styles: dict[str, list[str]], values: dict[str, np.ndarray]) -> str:
         "Note on the head: `angle_neck_head_back` (the paper's feature) is unsigned, so a raised "
         "chin (proud, chimpira) and a dropped head (sad, tired) both make it smaller than 180 "
         "degrees; it cannot order these groups by itself. The signed forward tilt of the head "
-        "from the vertical separates the two cases and does order them as expected.",
+        "from the vertical separates the two cases and orders the groups in the expected direction "
+        "(see its p-value for how clearly).",
         "",
     ]
     return "\n".join(lines)
