@@ -235,7 +235,8 @@ def repeated_cv(
     Parameters
     ----------
     X : array_like, shape (n_gaits, n_features)
-        Feature vectors (the 29 of METHOD.md section 3).
+        Feature vectors (the 29 of METHOD.md section 3), converted to float64 first (a plain
+        pipeline given float32 would min-max scale in float32; the features are float64).
     y : array_like, shape (n_gaits,)
         Labels (for example the five or three dominance levels).
     n_splits, n_repeats : int

@@ -166,3 +166,15 @@ def test_unknown_engine_is_refused(level_table):
     X, y = level_table
     with pytest.raises(ValueError, match="engine is 'fast'; expected one of"):
         repeated_cv(X, y, n_repeats=1, engine="fast")  # type: ignore[arg-type]
+
+
+def test_constant_and_near_constant_features_scale_as_sklearn_does(level_table):
+    # MinMaxScaler treats a range below ten machine epsilons as 1; the fold engine must too.
+    X, y = level_table
+    X = X.copy()
+    X[:, 0] = 3.0
+    X[:, 1] = 1.0 + (np.arange(len(y)) % 2) * 2e-16  # a range of one ulp
+    cv = RepeatedStratifiedKFold(n_splits=10, n_repeats=2, random_state=8)
+    expected = cross_val_score(plain_pipeline(), X, y, cv=cv)
+    result = repeated_cv(X, y, n_repeats=2, random_state=8)
+    np.testing.assert_array_equal(result.fold_accuracies.ravel(), expected)
