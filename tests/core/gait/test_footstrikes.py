@@ -176,3 +176,23 @@ def test_real_strikes_are_at_least_0_4_s_apart(shared_data: Path) -> None:
             counted += frames.size
     assert counted > 44 * 6
     assert math.isfinite(counted)
+
+
+@pytest.mark.parametrize(
+    "file",
+    [
+        "bandai_namco/dataset-1/dataset-1_walk_normal_001.bvh",
+        "bandai_namco/dataset-2/dataset-2_walk_elderly_001.bvh",
+        "cmu_iclone/005_01.bvh",
+        "pymo_demo/AV_8Walk_Meredith_HVHA_Rep1.bvh",
+    ],
+)
+def test_capture_noise_barely_moves_real_strides(file: str, shared_data: Path) -> None:
+    gait = load_gait(shared_data / file)
+    clean = estimate_gait_cycle(gait)
+    rng = np.random.default_rng(11)
+    noisy = Gait(frames=gait.frames + rng.normal(0.0, 0.004, gait.frames.shape), fps=gait.fps)
+    estimate = estimate_gait_cycle(noisy)
+    assert clean.method == estimate.method == "strikes"
+    assert estimate.stride_length == pytest.approx(clean.stride_length, rel=0.03)
+    assert estimate.cycle_time == pytest.approx(clean.cycle_time, rel=0.06)
