@@ -130,3 +130,14 @@ def test_refuses_an_unknown_format_version(fitted):
     )
     with pytest.raises(ModelFormatError, match="format version 2"):
         read_header(blob)
+
+
+def test_accepts_memoryview_and_bytearray_as_databases_return_them(fitted):
+    model, X = fitted
+    blob = to_bytes(model, feature_names=NAMES, feature_version="3")
+    for wrapped in (memoryview(blob), bytearray(blob)):
+        np.testing.assert_array_equal(
+            from_bytes(wrapped).model.predict(X[:5]), model.predict(X[:5])
+        )  # type: ignore[arg-type]
+    with pytest.raises(ModelFormatError, match="expected bytes, got str"):
+        from_bytes("DMNRMDL1")  # type: ignore[arg-type]
