@@ -131,7 +131,7 @@ def to_bytes(
     return MAGIC + _LENGTH.pack(len(header_bytes)) + header_bytes + payload
 
 
-def _split(data: bytes) -> tuple[ModelHeader, bytes]:
+def _split(data: bytes | bytearray | memoryview) -> tuple[ModelHeader, bytes]:
     if not isinstance(data, bytes | bytearray | memoryview):
         raise ModelFormatError(f"expected bytes, got {type(data).__name__}")
     raw = bytes(data)
@@ -170,7 +170,7 @@ def _split(data: bytes) -> tuple[ModelHeader, bytes]:
     return header, raw[start + length :]
 
 
-def read_header(data: bytes) -> ModelHeader:
+def read_header(data: bytes | bytearray | memoryview) -> ModelHeader:
     """The header alone, without unpickling the payload."""
     return _split(data)[0]
 
@@ -179,7 +179,9 @@ def _minor(version: str) -> tuple[str, ...]:
     return tuple(version.split(".")[:2])
 
 
-def from_bytes(data: bytes, *, expected_feature_version: str | None = None) -> LoadedModel:
+def from_bytes(
+    data: bytes | bytearray | memoryview, *, expected_feature_version: str | None = None
+) -> LoadedModel:
     """Load a model written by ``to_bytes`` after checking that it will behave as it did.
 
     Raises
