@@ -138,6 +138,6 @@ def test_accepts_memoryview_and_bytearray_as_databases_return_them(fitted):
     for wrapped in (memoryview(blob), bytearray(blob)):
         np.testing.assert_array_equal(
             from_bytes(wrapped).model.predict(X[:5]), model.predict(X[:5])
-        )  # type: ignore[arg-type]
+        )
     with pytest.raises(ModelFormatError, match="expected bytes, got str"):
         from_bytes("DMNRMDL1")  # type: ignore[arg-type]
