@@ -30,6 +30,7 @@ class JobsHandle:
         if self.consumer is not None:
             self.consumer.stop()
             self.consumer = None
+        self.system.huey.storage.close()  # the queue's connection (PostgreSQL warns if left)
 
 
 def start_jobs(state: Any, settings: Settings) -> JobsHandle:
