@@ -6,6 +6,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from sklearn.model_selection import RepeatedStratifiedKFold, cross_val_score
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import MinMaxScaler
@@ -177,4 +179,26 @@ def test_constant_and_near_constant_features_scale_as_sklearn_does(level_table):
     cv = RepeatedStratifiedKFold(n_splits=10, n_repeats=2, random_state=8)
     expected = cross_val_score(plain_pipeline(), X, y, cv=cv)
     result = repeated_cv(X, y, n_repeats=2, random_state=8)
+    np.testing.assert_array_equal(result.fold_accuracies.ravel(), expected)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    sizes=st.lists(st.integers(2, 14), min_size=2, max_size=5),
+    n_features=st.integers(1, 8),
+    n_splits=st.integers(2, 10),
+)
+def test_equality_with_sklearn_holds_for_random_tables(seed, sizes, n_features, n_splits):
+    # Any class sizes (including ones smaller than the folds), any width, any fold count.
+    rng = np.random.default_rng(seed)
+    y = np.repeat(np.array(LEVELS5[: len(sizes)]), sizes)
+    X = rng.normal(size=(len(y), n_features)) + (np.arange(len(y)) % 3)[:, None] * 0.5
+    order = rng.permutation(len(y))
+    X, y = X[order], y[order]
+    plan = plan_splits(y, n_splits=n_splits, n_repeats=2, random_state=seed % 1000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        expected = cross_val_score(plain_pipeline(), X, y, cv=plan.splitter)
+    result = repeated_cv(X, y, n_splits=n_splits, n_repeats=2, random_state=seed % 1000)
     np.testing.assert_array_equal(result.fold_accuracies.ravel(), expected)
