@@ -142,3 +142,19 @@ def test_exporters_are_a_dispatch_table() -> None:
     assert {"responses", "participants"} <= set(EXPORTERS)
     with pytest.raises(ValueError, match="export kind 'nope' is unknown"):
         export_csv("sqlite://", "nope", "x", io.StringIO())
+
+
+def test_the_responses_export_is_an_input_the_analysis_reads(
+    migrated_url: str, taken: str, tmp_path: Path
+) -> None:
+    """INTERFACES.md: the responses CSV is an accepted input to ``analyze``."""
+    from service.core.analysis.responses_csv import read_responses_csv
+
+    target = tmp_path / "responses.csv"
+    with target.open("w", encoding="utf-8", newline="") as out:
+        export_csv(migrated_url, "responses", taken, out)
+    table = read_responses_csv(target)
+    assert table.n_participants == 3
+    # 7 answers (2 x 3 trials + 1) of 4 items; the 2 attention checks stay flagged.
+    assert table.n_answers == 7 * 4
+    assert int(table.attention_check_mask.sum()) == 2 * 4
