@@ -73,6 +73,13 @@ _BATCH_FRAMES = 4800
 _LOOP_FRAMES = 2048
 
 
+def _over_time(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Mean over the last (time) axis: what ``a.mean(axis=-1)`` computes, bit for bit (the same
+    pairwise sum divided by the count), without ``mean``'s per-call Python overhead, which adds
+    up over the ~30 means of a batch."""
+    return np.asarray(np.add.reduce(a, axis=-1) / a.shape[-1])
+
+
 def _dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     """Dot product of vectors stored component-first, shape (3, ...)."""
     return np.asarray(a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
@@ -180,7 +187,7 @@ def _features_from_components(q: NDArray[np.float64], fps: float) -> NDArray[np.
 
     # 1. volume of the heading-aligned bounding box.
     fx, fz = heading_xz(q)
-    out[0] = _box_volume(q, fx, fz).mean(axis=-1)
+    out[0] = _over_time(_box_volume(q, fx, fz))
 
     # 2-4. the angles of the triangle (neck, left shoulder, right shoulder). With u = l_sh - neck,
     # w = r_sh - neck and e = l_sh - r_sh = u - w, the three corner cross products all have the
@@ -191,32 +198,32 @@ def _features_from_components(q: NDArray[np.float64], fps: float) -> NDArray[np.
     e = u - w
     twice_area = _cross_norm(u, w)
     corner_dots = np.stack((_dot(u, w), -_dot(w, e), _dot(u, e)))
-    out[1:4] = np.degrees(np.arctan2(twice_area, corner_dots).mean(axis=-1))
+    out[1:4] = np.degrees(_over_time(np.arctan2(twice_area, corner_dots)))
 
     # 5. trunk tilt from the vertical: the back is spine -> neck.
     back = neck - q[_J["spine"]]
     horizontal = np.sqrt(back[0] * back[0] + back[2] * back[2])
-    out[4] = np.degrees(np.arctan2(horizontal, back[1]).mean(axis=-1))
+    out[4] = np.degrees(_over_time(np.arctan2(horizontal, back[1])))
 
     # 6. head against the back, at the neck (neck -> head and neck -> spine = -back).
     head = q[_J["head"]] - neck
-    out[5] = np.degrees(np.arctan2(_cross_norm(head, back), -_dot(head, back)).mean(axis=-1))
+    out[5] = np.degrees(_over_time(np.arctan2(_cross_norm(head, back), -_dot(head, back))))
 
     # 7-10. distances to the root.
     root = q[_J["root"]]
     if small:
         to_root = q[_DIST_JOINTS] - root
-        out[6:10] = np.sqrt(np.einsum("jc...,jc...->j...", to_root, to_root)).mean(axis=-1)
+        out[6:10] = _over_time(np.sqrt(np.einsum("jc...,jc...->j...", to_root, to_root)))
     else:
         for k, joint in enumerate(_DIST_JOINTS):
             to_root = q[joint] - root
-            out[6 + k] = np.sqrt(np.einsum("c...,c...->...", to_root, to_root)).mean(axis=-1)
+            out[6 + k] = _over_time(np.sqrt(np.einsum("c...,c...->...", to_root, to_root)))
 
     # 11-12. triangle areas.
     lhand = q[_J["left_hand"]]
-    out[10] = 0.5 * _cross_norm(q[_J["right_hand"]] - lhand, neck - lhand).mean(axis=-1)
+    out[10] = 0.5 * _over_time(_cross_norm(q[_J["right_hand"]] - lhand, neck - lhand))
     lfoot = q[_J["left_foot"]]
-    out[11] = 0.5 * _cross_norm(q[_J["right_foot"]] - lfoot, root - lfoot).mean(axis=-1)
+    out[11] = 0.5 * _over_time(_cross_norm(q[_J["right_foot"]] - lfoot, root - lfoot))
 
     # 13-27. speed, acceleration and jerk magnitudes of hands, head and feet. The differences are
     # taken unscaled and each mean magnitude scaled once: mean|D^n p| fps^n = mean|D^n p fps^n|.
@@ -231,7 +238,7 @@ def _features_from_components(q: NDArray[np.float64], fps: float) -> NDArray[np.
             if n_frames > order:
                 diff = diff[..., 1:] - diff[..., :-1]
                 magnitude = np.sqrt(np.einsum("jc...,jc...->j...", diff, diff))
-                out[target] = magnitude.mean(axis=-1) * fps**order
+                out[target] = _over_time(magnitude) * fps**order
             else:
                 out[target] = 0.0
 

@@ -11,7 +11,6 @@ from typing import Final
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import minimum_filter1d
 
 from service.core.gait.gait import JOINT_INDEX, Gait
 
@@ -21,6 +20,7 @@ __all__ = [
     "detect_foot_strikes",
     "estimate_gait_cycle",
     "heading_xz",
+    "sliding_min",
     "stride_and_cycle_batch",
     "stride_and_cycle_components",
     "to_components",
@@ -121,6 +121,31 @@ def heading_xz(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.
     return -dz / norm, dx / norm
 
 
+def sliding_min(a: NDArray[np.float64], half: int) -> NDArray[np.float64]:
+    """Minimum of ``a`` over the window [t - half, t + half] along the last axis, clipped at the
+    ends (what ``scipy.ndimage.minimum_filter1d(a, 2 * half + 1, mode="nearest")`` gives).
+
+    Notes
+    -----
+    A sparse table: with the ends padded by +inf, m_1 = a and m_2s[i] = min(m_s[i], m_s[i + s])
+    is the minimum of a window of 2s samples; the window of w = 2 half + 1 samples is covered
+    by two overlapping windows of the largest power of two s <= w,
+    min(m_s[t], m_s[t + w - s]). That is ceil(log2 w) + 1 whole-array ``np.minimum`` passes,
+    several times faster than a filter call per row on short rows.
+    """
+    if half < 1:
+        return a.copy()
+    pad = np.full((*a.shape[:-1], half), np.inf)
+    m = np.concatenate((pad, a, pad), axis=-1)
+    width = 2 * half + 1
+    span = 1
+    while 2 * span <= width:
+        m = np.minimum(m[..., :-span], m[..., span:])
+        span *= 2
+    n = a.shape[-1]
+    return np.minimum(m[..., :n], m[..., width - span : width - span + n])
+
+
 def _leg_length(q: NDArray[np.float64], step: int = 1) -> NDArray[np.float64]:
     """Mean hip-to-foot distance of each gait of a batch in the ``to_components`` layout, (N,).
 
@@ -144,7 +169,7 @@ def _strikes(
     """
     n_frames = feet.shape[-1]
     height = feet[:, 1]
-    steps = np.diff(feet, axis=-1)
+    steps = feet[..., 1:] - feet[..., :-1]
     step_speed = np.sqrt(np.einsum("fc...,fc...->f...", steps, steps)) * fps
     # Speed at a frame: the slower of the steps into and out of it, so the first frame of a stance
     # (arrived at quickly, left at rest) counts as slow.
@@ -157,8 +182,7 @@ def _strikes(
     # capture whose floor level drifts, or a walk up a slope, keeps every stance near 0; the
     # band is a share of the 95th percentile (nearest rank) of that height.
     ground_half = max(1, int(np.ceil(GROUND_WINDOW_S * fps)))
-    ground_size = min(2 * ground_half + 1, 2 * n_frames + 1)
-    lift = height - minimum_filter1d(height, size=ground_size, axis=-1, mode="nearest")
+    lift = height - sliding_min(height, min(ground_half, n_frames))
     rank = int(np.ceil(0.95 * (n_frames - 1)))
     span = np.partition(lift, rank, axis=-1)[..., rank, None]
     # A foot that never rises by MIN_LIFT leg lengths is not stepping (noise while standing).
@@ -170,8 +194,7 @@ def _strikes(
     swinging = (lift > LIFT_BAND * span) | ((speed > mean_speed) & ~near_ground)
 
     half_window = max(1, int(np.ceil(LOCAL_MIN_S * fps)))
-    size = min(2 * half_window + 1, 2 * n_frames + 1)
-    local_min = height <= minimum_filter1d(height, size=size, axis=-1, mode="nearest")
+    local_min = height <= sliding_min(height, min(half_window, n_frames))
     # np.flatnonzero and integer division: several times faster than np.nonzero on 3-D masks.
     flat = np.flatnonzero(local_min & near_ground)
     foot_i, rest = np.divmod(flat, height.shape[1] * n_frames)

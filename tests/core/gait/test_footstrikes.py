@@ -15,9 +15,25 @@ from service.core.gait import (
     estimate_gait_cycle,
     load_gait,
 )
-from service.core.gait.footstrikes import CYCLE_METHODS, GRAVITY, stride_and_cycle_batch
+from service.core.gait.footstrikes import (
+    CYCLE_METHODS,
+    GRAVITY,
+    sliding_min,
+    stride_and_cycle_batch,
+)
 
 J = JOINT_INDEX
+
+
+@pytest.mark.parametrize("n_frames", [1, 2, 5, 31, 300])
+@pytest.mark.parametrize("half", [0, 1, 2, 7, 16, 60, 400])
+def test_sliding_min_matches_scipy(n_frames: int, half: int) -> None:
+    from scipy.ndimage import minimum_filter1d
+
+    a = np.random.default_rng(n_frames * 1000 + half).normal(size=(2, 3, n_frames))
+    a[..., ::4] = a[..., :1]  # ties
+    expected = minimum_filter1d(a, size=2 * half + 1, axis=-1, mode="nearest")
+    np.testing.assert_array_equal(sliding_min(a, half), expected)
 
 
 def half_plant_walker(
