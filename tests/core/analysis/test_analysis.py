@@ -251,3 +251,24 @@ def test_repeated_answers_are_counted_and_flagged() -> None:
     g1 = next(g for g in obj["gaits"] if g["gait_id"] == "g1")
     assert g1["means"]["submissive"] == pytest.approx((1 + 3 + 2) / 3)
     assert g1["n_raters"] == 2
+
+
+def test_means_and_raters_match_a_plain_group_by() -> None:
+    from collections import defaultdict
+
+    table, _ = latent_table(n_participants=150, datasets={"A": (15, 5), "B": (9, 3)}, seed=9)
+    result = analyze(table, splits=2, rules=ExclusionRules.none())
+    answers: dict[tuple[str, str], list[int]] = defaultdict(list)
+    raters: dict[str, set[str]] = defaultdict(set)
+    for p, g, i, r in zip(table.participant, table.gait, table.item, table.rating, strict=True):
+        answers[(table.gait_ids[g], ITEMS[i])].append(int(r))
+        raters[table.gait_ids[g]].add(table.participant_ids[p])
+    for gait in result.gaits:
+        assert gait.n_raters == len(raters[gait.gait_id])
+        for item in ITEMS:
+            assert gait.means[item] == pytest.approx(np.mean(answers[(gait.gait_id, item)]))
+    # the score is the first component's projection of the means
+    w = result.pca.first
+    for gait in result.gaits:
+        expected = sum(w[k] * gait.means[item] for k, item in enumerate(ITEMS))
+        assert gait.score == pytest.approx(expected, abs=1e-12)
