@@ -19,6 +19,7 @@ from service.core.classifier.serialization import (
     read_header,
     to_bytes,
 )
+from service.core.classifier.tuning import NestedCVResult, nested_cv, select_svm
 
 __all__ = [
     "LEVEL3_OF_LEVEL5",
@@ -34,13 +35,16 @@ __all__ = [
     "LoadedModel",
     "ModelFormatError",
     "ModelHeader",
+    "NestedCVResult",
     "TableLayout",
     "cross_dataset_table",
     "from_bytes",
+    "nested_cv",
     "paper_layout",
     "plan_splits",
     "read_header",
     "repeated_cv",
+    "select_svm",
     "to_bytes",
     "to_level3",
 ]
