@@ -157,4 +157,4 @@ def test_the_responses_export_is_an_input_the_analysis_reads(
     assert table.n_participants == 3
     # 7 answers (2 x 3 trials + 1) of 4 items; the 2 attention checks stay flagged.
     assert table.n_answers == 7 * 4
-    assert int(table.attention_check_mask.sum()) == 2 * 4
+    assert int(table.attention_check_mask().sum()) == 2 * 4
