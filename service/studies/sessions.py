@@ -54,6 +54,7 @@ __all__ = [
     "TrialView",
     "complete_session",
     "get_session",
+    "public_study",
     "record_demographics",
     "start_session",
     "stimulus_url",
@@ -330,6 +331,24 @@ def _active(session: Session, study: Study, participant: Participant, now: datet
     if participant.status == ParticipantStatus.ABANDONED.value:
         _reactivate(session, participant, now)
     participant.last_active_at = now
+
+
+def public_study(session: Session, slug: str) -> dict[str, Any]:
+    """What a front end shows before sign-up: texts, items, how many trials to expect.
+
+    Draft studies are not public (404); open, paused and closed ones are, with their status.
+    """
+    study = study_repo.get_study(session, slug)
+    if study is None or study.status == StudyStatus.DRAFT.value:
+        raise NotFound(f"no study with slug {slug!r}")
+    datasets = study_repo.list_datasets(session, study.id)
+    return {
+        **_study_texts(study),
+        "attention_checks": len(study.attention_checks),
+        "trials_per_participant": sorted(
+            {d.subset_size + len(study.attention_checks) for d in datasets}
+        ),
+    }
 
 
 def get_session(session: Session, token: str) -> SessionView:

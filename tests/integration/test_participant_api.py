@@ -332,3 +332,17 @@ def test_a_direct_visitor_without_worker_id_gets_an_own_session(client: Any, slu
     assert one.json()["token"] != two.json()["token"]
     prolific = client.post(f"/api/v1/studies/{slug}/sessions", json={"platform": "prolific"})
     assert prolific.status_code == 422 and "worker_id" in prolific.json()["detail"]
+
+
+def test_the_public_study_description_needs_no_session(
+    client: Any, slug: str, study_factory: Callable[..., str]
+) -> None:
+    response = client.get(f"/api/v1/studies/{slug}")
+    assert response.status_code == 200
+    body = response.json()
+    assert body["slug"] == slug and body["status"] == "open"
+    assert [item["name"] for item in body["items"]] == list(RATINGS)
+    assert body["trials_per_participant"] == [4]  # subset 3 + 1 attention check
+    assert "completion_code" not in body
+    draft = study_factory(client.app.state.sessionmaker, status="draft")
+    assert client.get(f"/api/v1/studies/{draft}").status_code == 404

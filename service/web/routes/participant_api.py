@@ -30,6 +30,12 @@ def _session_json(view: sessions.SessionView) -> dict[str, Any]:
     return data
 
 
+@router.get("/studies/{slug}", responses={404: {"description": "No such study (or a draft)"}})
+def get_study(slug: str, db: DbSession) -> dict[str, Any]:
+    """A study's public description: status, texts, items, trials per participant."""
+    return sessions.public_study(db, slug)
+
+
 @router.post(
     "/studies/{slug}/sessions",
     status_code=status.HTTP_201_CREATED,
