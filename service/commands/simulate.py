@@ -45,6 +45,8 @@ def register(subparsers: Any) -> None:
                         help="answer noise sd (default %(default)s)")
     parser.add_argument("--attention-p", type=float, default=CrowdModel.attention_p,
                         help="chance of passing an attention check (default %(default)s)")
+    parser.add_argument("--max-seconds", type=float, default=None, metavar="S",
+                        help="start no new participant (and retry nothing) after S seconds")
     parser.set_defaults(func=run)
 
 
@@ -76,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         model=model,
         platform=args.platform,
+        max_seconds=args.max_seconds,
     )
     report = asyncio.run(run_crowd(config))
     print(format_summary(report))

@@ -125,7 +125,8 @@ class CrowdConfig:
     # "once": one download per clip for the whole crowd (a shared cache).
     stimulus_fetch: str = "participant"
     run_id: str = field(default_factory=lambda: secrets.token_hex(4))
-    # Stop starting new participants after this many seconds (those in flight finish).
+    # After this many seconds no new participant starts and failed requests are not retried;
+    # those in flight finish (each request is still bounded by timeout_s).
     max_seconds: float | None = None
 
     def __post_init__(self) -> None:
@@ -215,6 +216,11 @@ class _Crowd:
         self.report = CrowdReport(participants=config.participants)
         self.dominance: dict[str, float] = {}
         self.durations: dict[str, tuple[int, float]] = {}
+        # Past it no new participant starts and no failed request is retried.
+        self.deadline: float | None = None
+
+    def _past_deadline(self) -> bool:
+        return self.deadline is not None and time.perf_counter() > self.deadline
 
     async def request(
         self, client: httpx.AsyncClient, kind: str, method: str, url: str, *,
@@ -227,14 +233,15 @@ class _Crowd:
             try:
                 response = await client.request(method, url, content=body, headers=headers)
             except httpx.TransportError as exc:
-                if attempt + 1 == MAX_ATTEMPTS:
+                if attempt + 1 == MAX_ATTEMPTS or self._past_deadline():
                     raise _UnexpectedStatus(kind, type(exc).__name__) from exc
                 await asyncio.sleep(0.1 * 2**attempt)
                 continue
             self.report.latencies[kind].append(time.perf_counter() - started)
             if response.status_code in expect:
                 return response
-            if response.status_code in RETRY_STATUSES and attempt + 1 < MAX_ATTEMPTS:
+            retry = attempt + 1 < MAX_ATTEMPTS and not self._past_deadline()
+            if response.status_code in RETRY_STATUSES and retry:
                 await asyncio.sleep(0.1 * 2**attempt)
                 continue
             raise _UnexpectedStatus(kind, response.status_code)
@@ -315,6 +322,7 @@ class _Crowd:
 
         started = time.perf_counter()
         deadline = None if config.max_seconds is None else started + config.max_seconds
+        self.deadline = deadline
 
         async def worker(client: httpx.AsyncClient) -> None:
             while True:

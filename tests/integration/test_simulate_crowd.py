@@ -136,6 +136,14 @@ def test_cli_fails_visibly_for_an_unknown_study(
     assert "session:404 x2" in capsys.readouterr().out
 
 
+def test_a_time_bound_stops_the_crowd(server: LocalServer) -> None:
+    config = CrowdConfig(urls=(server.url,), study="demo", participants=5, max_seconds=0.0)
+    report = asyncio.run(run_crowd(config))
+    assert report.stopped_early
+    assert report.sessions_started == 0
+    assert report.summary()["stopped_early"] is True
+
+
 def test_cli_refuses_a_remote_host(capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["simulate", "--url", "http://example.org:8000", "--study", "demo",
                  "--participants", "1"])
