@@ -125,9 +125,10 @@ def render(styles: dict[str, list[str]], values: dict[str, np.ndarray]) -> str:
         + ", ".join(f"{s} x{styles['low'].count(s)}" for s in sorted(set(styles["low"]))),
         "",
         "`prior_dominance` is a hypothesis taken from the style name, not a perception "
-        "annotation. *Expected* is the direction the dominance literature (and the paper's "
-        "section 6 discussion of erect posture, raised head, open limbs and long, fast strides) "
-        "suggests for the `high` group; p is a two-sided Mann-Whitney U test.",
+        "annotation. *Expected* is the direction the paper's section 4 (posture features: "
+        "openness, erectness with the head and chin down for submissive gaits, more joint "
+        "movement and faster gaits for dominant ones) suggests for the `high` group; p is a "
+        "two-sided Mann-Whitney U test.",
         "",
         "| measure | unit | mean high | mean low | high - low | expected | agrees | p |",
         "|---|---|---:|---:|---:|---|---|---:|",
