@@ -111,7 +111,7 @@ def features_from_frames(frames: NDArray[np.float64], fps: float) -> NDArray[np.
 
     Notes
     -----
-    METHOD.md section 3 (paper, section 4.1 and Table 2). Per frame t, then averaged over frames:
+    METHOD.md section 3 (paper, section 4 and Table 2). Per frame t, then averaged over frames:
 
     - ``volume`` = e_f e_u e_s, the extents (max - min over the 16 joints) along the frame's
       heading-aligned axes: forward f = normalise(((l_hip - r_hip) x up)_xz), up u, side f x u.
@@ -264,7 +264,7 @@ def compute_features(gait: Gait) -> NDArray[np.float64]:
 
     Notes
     -----
-    METHOD.md section 3 (paper, section 4.1, Table 2); the formulas are in
+    METHOD.md section 3 (paper, section 4 and Table 2); the formulas are in
     ``features_from_frames``. Deterministic: the same frames give the same vector, bit for bit.
     """
     return features_from_frames(gait.frames, gait.fps)
