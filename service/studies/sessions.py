@@ -216,6 +216,11 @@ def _check_sign_up(sign_up: SignUp) -> str:
 
 
 def _reactivate(session: Session, participant: Participant, now: datetime) -> None:
+    # Counters change only under the study's allocation lock (taken again here when the caller
+    # is an answer rather than a sign-up), so concurrent updates never interleave or deadlock.
+    study = session.get(Study, participant.study_id)
+    if study is not None:
+        study_repo.require_study(session, study.slug, for_update=True)
     assignment_repo.adjust_counts(
         session, assignment_repo.rated_stimulus_ids(session, [participant.id]), +1
     )

@@ -41,9 +41,7 @@ __all__ = [
     "dataset_states",
     "rated_stimulus_ids",
     "release_abandoned",
-    "release_participant",
     "seeded_rng",
-    "stale_participant_ids",
 ]
 
 
@@ -89,42 +87,31 @@ def rated_stimulus_ids(session: Session, participant_ids: Sequence[int]) -> list
     ]
 
 
-def stale_participant_ids(session: Session, study: Study, now: datetime) -> list[int]:
-    """In-progress sessions of ``study`` whose last activity is older than its timeout."""
+def release_abandoned(session: Session, study: Study, now: datetime) -> int:
+    """Release every stale in-progress session of ``study``; the caller holds the study's lock.
+
+    One conditional ``UPDATE ... RETURNING`` marks them: the staleness test is part of the
+    statement, so a session whose answer commits meanwhile is re-checked by the database
+    (PostgreSQL re-evaluates the condition on the new row version) and stays in progress.
+    Returns how many sessions were released.
+    """
     cutoff = now - timedelta(seconds=study.abandon_after_s)
-    return [
+    released = [
         int(p)
         for p in session.scalars(
-            select(Participant.id).where(
+            update(Participant)
+            .where(
                 Participant.study_id == study.id,
                 Participant.status == ParticipantStatus.IN_PROGRESS.value,
                 Participant.last_active_at < cutoff,
             )
+            .values(status=ParticipantStatus.ABANDONED.value, abandoned_at=now)
+            .returning(Participant.id)
+            .execution_options(synchronize_session="fetch")
         )
     ]
-
-
-def release_participant(session: Session, participant_ids: Sequence[int], now: datetime) -> None:
-    """Mark sessions abandoned and give their gaits back (counts -1 each)."""
-    if not participant_ids:
-        return
-    adjust_counts(session, rated_stimulus_ids(session, participant_ids), -1)
-    session.execute(
-        update(Participant)
-        .where(Participant.id.in_(participant_ids))
-        .values(status=ParticipantStatus.ABANDONED.value, abandoned_at=now)
-        .execution_options(synchronize_session="fetch")
-    )
-
-
-def release_abandoned(session: Session, study: Study, now: datetime) -> int:
-    """Release every stale session of ``study``; the caller holds the study's lock.
-
-    Returns how many sessions were released.
-    """
-    stale = stale_participant_ids(session, study, now)
-    release_participant(session, stale, now)
-    return len(stale)
+    adjust_counts(session, rated_stimulus_ids(session, released), -1)
+    return len(released)
 
 
 def seeded_rng(seed: int | None) -> random.Random:
