@@ -15,9 +15,10 @@ from typing import Any
 from service.config import Settings, get_settings
 from service.db.engine import make_engine, make_sessionmaker, session_scope
 from service.db.migrate import migrate
+from service.db.repositories.study import get_study
 from service.demo import DEMO_SLUG, seed_demo
 
-__all__ = ["prepare_database", "register", "run", "urls"]
+__all__ = ["demo_exists", "prepare_database", "register", "run", "urls"]
 
 
 def prepare_database(settings: Settings, *, demo: bool = True) -> bool:
@@ -29,6 +30,15 @@ def prepare_database(settings: Settings, *, demo: bool = True) -> bool:
     try:
         with session_scope(make_sessionmaker(engine)) as session:
             return seed_demo(session) is not None
+    finally:
+        engine.dispose()
+
+
+def demo_exists(settings: Settings) -> bool:
+    engine = make_engine(settings.database_url)
+    try:
+        with session_scope(make_sessionmaker(engine), write=False) as session:
+            return get_study(session, DEMO_SLUG) is not None
     finally:
         engine.dispose()
 
@@ -78,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     if seeded:
         print(f"created the demo study {DEMO_SLUG!r} (179 synthetic gaits in 3 datasets)")
     print(f"database:          {settings.database_url}")
-    if not args.no_demo:
+    if demo_exists(settings):
         print(f"participant link:  {where['study']}")
     print(f"dashboard:         {where['dashboard']}")
     print(f"API docs:          {where['docs']}")

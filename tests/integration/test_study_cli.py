@@ -10,7 +10,7 @@ import pytest
 from sqlalchemy import func, select
 
 from service.cli import main
-from service.commands.serve import prepare_database, urls
+from service.commands.serve import demo_exists, prepare_database, urls
 from service.config import Settings, get_settings
 from service.core.gait.loading import load_gait
 from service.db.engine import make_engine, make_sessionmaker
@@ -70,6 +70,7 @@ def test_prepare_database_seeds_the_demo_once(fresh_database_url: str, tmp_path:
     settings = Settings(database_url=fresh_database_url, data_dir=tmp_path)
     assert prepare_database(settings, demo=True) is True
     assert prepare_database(settings, demo=True) is False
+    assert demo_exists(settings)
     engine = make_engine(fresh_database_url)
     try:
         with make_sessionmaker(engine)() as db:
@@ -94,6 +95,7 @@ def test_prepare_database_seeds_the_demo_once(fresh_database_url: str, tmp_path:
 def test_no_demo_leaves_an_empty_database_empty(fresh_database_url: str, tmp_path: Path) -> None:
     settings = Settings(database_url=fresh_database_url, data_dir=tmp_path)
     assert prepare_database(settings, demo=False) is False
+    assert not demo_exists(settings)
     engine = make_engine(fresh_database_url)
     try:
         with make_sessionmaker(engine)() as db:
