@@ -141,6 +141,15 @@ def start_server(url: str, data_dir: Path, port: int) -> subprocess.Popen[bytes]
     raise RuntimeError("the server did not answer /healthz within 60 s")
 
 
+def process_cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a process (Linux /proc), or None elsewhere."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def drive(base: str, path: str, body: bytes, *, requests: int, clients: int) -> dict[str, Any]:
     """Closed loop: ``clients`` threads send until ``requests`` answers; latencies in ms."""
     remaining = [requests]
@@ -177,15 +186,28 @@ def drive(base: str, path: str, body: bytes, *, requests: int, clients: int) -> 
     return {"seconds": seconds, "latencies": latencies}
 
 
-def summarise(runs: list[dict[str, Any]]) -> dict[str, float]:
+def summarise(runs: list[dict[str, Any]]) -> dict[str, float | None]:
     latencies = np.concatenate([run["latencies"] for run in runs])
     seconds = sum(run["seconds"] for run in runs)
+    cpu = [run.get("server_cpu_s") for run in runs]
     return {
         "requests": int(latencies.size),
         "requests_per_s": float(latencies.size / seconds),
         "p50_ms": float(np.percentile(latencies, 50)),
         "p99_ms": float(np.percentile(latencies, 99)),
+        # Server CPU per request: steadier than wall-clock figures on a shared machine.
+        "server_cpu_ms_per_request": None
+        if None in cpu
+        else 1000.0 * sum(c for c in cpu if c is not None) / latencies.size,
     }
+
+
+def measured(pid: int, base: str, path: str, body: bytes, **kwargs: int) -> dict[str, Any]:
+    before = process_cpu_s(pid)
+    run = drive(base, path, body, **kwargs)
+    after = process_cpu_s(pid)
+    run["server_cpu_s"] = None if before is None or after is None else after - before
+    return run
 
 
 def main() -> int:
@@ -195,8 +217,11 @@ def main() -> int:
     parser.add_argument("--clients", type=int, default=4, help="concurrent closed-loop clients")
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--warmup", type=int, default=40)
-    parser.add_argument("--full-precision", action="store_true",
-                        help="send float64 coordinates at 17 significant digits")
+    parser.add_argument(
+        "--full-precision",
+        action="store_true",
+        help="send float64 coordinates at 17 significant digits",
+    )
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory(prefix="demeanor-bench-classify-") as folder:
@@ -209,8 +234,12 @@ def main() -> int:
         server = start_server(url, data_dir, port)
         try:
             base = f"http://127.0.0.1:{port}"
-            check = httpx.post(f"{base}/classify", content=body,
-                               headers={"content-type": "application/json"}, timeout=60)
+            check = httpx.post(
+                f"{base}/classify",
+                content=body,
+                headers={"content-type": "application/json"},
+                timeout=60,
+            )
             check.raise_for_status()
             if check.json()["model"]["id"] != version_id:
                 raise RuntimeError(f"the server answered with model {check.json()['model']}")
@@ -218,17 +247,36 @@ def main() -> int:
                 drive(base, path, body, requests=args.warmup, clients=args.clients)
             floor_runs, classify_runs = [], []
             for _ in range(args.rounds):
-                floor_runs.append(drive(base, "/api/v1/echo-size", body,
-                                        requests=args.requests, clients=args.clients))
-                classify_runs.append(drive(base, "/classify", body,
-                                           requests=args.requests, clients=args.clients))
+                floor_runs.append(
+                    measured(
+                        server.pid,
+                        base,
+                        "/api/v1/echo-size",
+                        body,
+                        requests=args.requests,
+                        clients=args.clients,
+                    )
+                )
+                classify_runs.append(
+                    measured(
+                        server.pid,
+                        base,
+                        "/classify",
+                        body,
+                        requests=args.requests,
+                        clients=args.clients,
+                    )
+                )
         finally:
             server.terminate()
             server.wait(timeout=30)
 
     floor = summarise(floor_runs)
     classify = summarise(classify_runs)
-    ratio = classify["requests_per_s"] / floor["requests_per_s"]
+    ratio = float(classify["requests_per_s"] or 0) / float(floor["requests_per_s"] or 1)
+    cpu_floor = floor["server_cpu_ms_per_request"]
+    cpu_classify = classify["server_cpu_ms_per_request"]
+    cpu_ratio = cpu_floor / cpu_classify if cpu_floor and cpu_classify else None
     figures = {
         "benchmark": "classify",
         "frames": args.frames,
@@ -239,17 +287,30 @@ def main() -> int:
         "classify": classify,
         "floor_echo_size": floor,
         "ratio_of_floor": ratio,
+        "server_cpu_ratio_of_floor": cpu_ratio,
         "goal_ratio": 0.70,
         "meets_goal": ratio >= 0.70,
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                    "load_avg_1m": os.getloadavg()[0]},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "load_avg_1m": os.getloadavg()[0],
+        },
     }
-    print(f"body: {args.frames} frames, {len(body):,} bytes; {args.clients} clients, "
-          f"{args.rounds} rounds x {args.requests} requests per endpoint")
+    print(
+        f"body: {args.frames} frames, {len(body):,} bytes; {args.clients} clients, "
+        f"{args.rounds} rounds x {args.requests} requests per endpoint"
+    )
     for name, figure in (("echo-size (floor)", floor), ("/classify", classify)):
-        print(f"{name:>18}: {figure['requests_per_s']:8.1f} req/s   p50 {figure['p50_ms']:6.2f} ms"
-              f"   p99 {figure['p99_ms']:6.2f} ms")
-    print(f"/classify at {100 * ratio:.1f} % of the floor (goal: 70 %)")
+        cpu = figure["server_cpu_ms_per_request"]
+        print(
+            f"{name:>18}: {figure['requests_per_s']:8.1f} req/s   p50 {figure['p50_ms']:6.2f} ms"
+            f"   p99 {figure['p99_ms']:6.2f} ms   server CPU "
+            + ("n/a" if cpu is None else f"{cpu:.2f} ms/request")
+        )
+    print(
+        f"/classify at {100 * ratio:.1f} % of the floor's requests/s (goal: 70 %)"
+        + ("" if cpu_ratio is None else f"; by server CPU per request: {100 * cpu_ratio:.1f} %")
+    )
     print(json.dumps(figures))
     return 0
 

@@ -27,6 +27,7 @@ from service.db.engine import session_scope
 from service.db.models.ml import ModelVersion
 from service.db.repositories import models as model_rows
 from service.errors import ServiceUnavailable, Unprocessable
+from service.modeling.compiled import CompiledModel, compile_model
 
 __all__ = [
     "ARTIFACT_FORMAT",
@@ -67,6 +68,8 @@ class LoadedModel:
     feature_version: str
     level5: Any
     level3: Any
+    # The same estimators evaluated in numpy (None: call the estimators; see ``compiled``).
+    compiled: CompiledModel | None = None
 
     def info(self) -> dict[str, Any]:
         """The ``model`` object of the /classify answer."""
@@ -93,12 +96,16 @@ class LoadedModel:
                 f"feature {FEATURE_NAMES[column]} of gait {row} is not finite; expected a walk "
                 "with joint positions in metres"
             )
-        levels = self.level5.predict(features)
-        proba = self.level5.predict_proba(features)
+        if self.compiled is not None:
+            levels, proba, raw_scores, levels3 = self.compiled.evaluate(features)
+        else:
+            levels = self.level5.predict(features)
+            proba = self.level5.predict_proba(features)
+            levels3 = self.level3.predict(features) if self.level3 is not None else None
+            raw_scores = self.level5.score_estimate(features)
+        scores = np.clip(raw_scores, -1.0, 1.0)
         classes = [str(c) for c in self.level5.classes_]
         column = {c: k for k, c in enumerate(classes)}
-        levels3 = self.level3.predict(features) if self.level3 is not None else None
-        scores = np.clip(self.level5.score_estimate(features), -1.0, 1.0)
         answers = []
         for i, level in enumerate(levels):
             level = str(level)
@@ -173,6 +180,7 @@ def load_model_version(version: ModelVersion) -> LoadedModel:
         feature_version=version.feature_version,
         level5=payload["level5"],
         level3=payload["level3"],
+        compiled=compile_model(payload["level5"], payload["level3"]),
     )
 
 
