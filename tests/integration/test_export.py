@@ -158,3 +158,29 @@ def test_the_responses_export_is_an_input_the_analysis_reads(
     # 7 answers (2 x 3 trials + 1) of 4 items; the 2 attention checks stay flagged.
     assert table.n_answers == 7 * 4
     assert int(table.attention_check_mask().sum()) == 2 * 4
+
+
+@pytest.mark.parametrize("text", ["=1+1", "+1", "-1", "@SUM(A1)", "\tx", "\rx"])
+def test_formula_like_text_gets_an_apostrophe(text: str) -> None:
+    from service.csv_safety import format_cell, neutralise
+
+    assert neutralise(text) == "'" + text
+    assert format_cell(text) == "'" + text
+
+
+def test_numbers_bools_none_and_plain_text_are_left_as_they_are() -> None:
+    from service.csv_safety import format_cell
+
+    assert format_cell(-5) == -5 and format_cell(-0.5) == -0.5
+    assert format_cell(True) == "true" and format_cell(None) == ""
+    assert format_cell("a=b") == "a=b"
+
+
+def test_csv_lines_stream_one_line_per_row_and_round_trip() -> None:
+    from service.csv_safety import csv_lines
+
+    rows = [{"a": 'quote " and, comma', "b": "line\nbreak"}, {"a": "=cmd", "b": None}]
+    lines = list(csv_lines(["a", "b"], iter(rows)))
+    assert len(lines) == 3 and all(line.endswith("\r\n") for line in lines)
+    back = list(csv.DictReader(io.StringIO("".join(lines))))
+    assert back == [{"a": 'quote " and, comma', "b": "line\nbreak"}, {"a": "'=cmd", "b": ""}]
