@@ -121,9 +121,12 @@ def run_training(
     with session_scope(factory, write=False) as session:
         study = label_rows.study_by_slug(session, study_slug)
         study_id = study.id
-        rows = list(iter_response_rows(session, study_slug))
+        # Streamed into the columnar table: the rows themselves are never all in memory.
+        ratings = ratings_from_rows(
+            iter_response_rows(session, study_slug), source=f"study {study_slug!r}"
+        )
         stimuli = label_rows.study_stimuli(session, study_id)
-    if not rows:
+    if ratings.n_answers == 0:
         raise ValueError(
             f"study {study_slug!r} has no answers yet; collect ratings before training"
         )
@@ -131,7 +134,7 @@ def run_training(
     report(0.02, "analysing the ratings")
     by_gait = {s.gait_id: s for s in stimuli}
     analysis = analyze(
-        ratings_from_rows(rows, source=f"study {study_slug!r}"),
+        ratings,
         splits=options.analysis_splits,
         seed=options.seed,
         weights="paper" if options.weights == "paper" else "pca",
