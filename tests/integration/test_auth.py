@@ -237,3 +237,16 @@ def test_outdated_hash_is_upgraded_on_sign_in(client: Any) -> None:
     with session_scope(client.app.state.sessionmaker, write=False) as session:
         stored = session.scalar(select(User.password_hash).where(User.email == email))
         assert stored is not None and stored != weak
+
+
+def test_a_deleted_account_loses_its_session_and_tokens(client: Any) -> None:
+    email = _signed_in(client)
+    token, _ = _token_for(client, email)
+    assert client.get("/admin", follow_redirects=False).status_code == 200
+    with session_scope(client.app.state.sessionmaker) as session:
+        user = session.scalar(select(User).where(User.email == email))
+        assert user is not None
+        session.delete(user)
+    assert client.get("/admin", follow_redirects=False).status_code == 303
+    response = client.get(PROTECTED_JSON, headers={"Authorization": f"Bearer {token}"})
+    assert response.status_code == 401

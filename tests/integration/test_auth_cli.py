@@ -66,3 +66,21 @@ def test_refusals_name_the_problem(
 
     assert _create("not-an-address", "a long enough password", "researcher", monkeypatch) == 2
     assert "is not an address" in capsys.readouterr().err
+
+
+def test_the_password_prompt_asks_twice(
+    cli_url: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    monkeypatch.setattr("sys.stdin", Terminal())
+    answers = iter(["first long password", "second long password"])
+    monkeypatch.setattr("getpass.getpass", lambda prompt="": next(answers))
+    assert main(["users", "create", "prompt@example.org"]) == 2
+    assert "the two passwords differ" in capsys.readouterr().err
+
+    answers = iter(["same long password", "same long password"])
+    assert main(["users", "create", "prompt@example.org"]) == 0
+    assert "created researcher account prompt@example.org" in capsys.readouterr().out
