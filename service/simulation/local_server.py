@@ -125,6 +125,14 @@ class LocalServer:
             os.killpg(process.pid, signal.SIGKILL)
             process.wait(timeout=timeout_s)
 
+    def kill(self) -> None:
+        """SIGKILL the server's process group at once, as a crash would (no graceful shutdown)."""
+        process = self.process
+        if process is None or process.poll() is not None:
+            return
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(timeout=15)
+
     def __enter__(self) -> LocalServer:
         return self.start()
 
