@@ -12,9 +12,11 @@ import argparse
 import sys
 from typing import Any
 
+from sqlalchemy.engine import make_url
+
 from service.config import Settings, get_settings
 from service.db.engine import make_engine, make_sessionmaker, session_scope
-from service.db.migrate import migrate
+from service.db.migrate import migrate, startup_lock
 from service.db.repositories.study import get_study
 from service.demo import DEMO_SLUG, seed_demo
 
@@ -22,16 +24,21 @@ __all__ = ["demo_exists", "prepare_database", "register", "run", "urls"]
 
 
 def prepare_database(settings: Settings, *, demo: bool = True) -> bool:
-    """Migrate, and seed the demo study on an empty database; True when it was seeded."""
-    migrate(settings.database_url)
-    if not demo:
-        return False
-    engine = make_engine(settings.database_url)
-    try:
-        with session_scope(make_sessionmaker(engine)) as session:
-            return seed_demo(session) is not None
-    finally:
-        engine.dispose()
+    """Migrate, and seed the demo study on an empty database; True when it was seeded.
+
+    Replicas starting together take turns (``startup_lock``), so exactly one of them migrates
+    and at most one seeds.
+    """
+    with startup_lock(settings.database_url):
+        migrate(settings.database_url)
+        if not demo:
+            return False
+        engine = make_engine(settings.database_url)
+        try:
+            with session_scope(make_sessionmaker(engine)) as session:
+                return seed_demo(session) is not None
+        finally:
+            engine.dispose()
 
 
 def demo_exists(settings: Settings) -> bool:
@@ -87,7 +94,9 @@ def run(args: argparse.Namespace) -> int:
     where = urls(settings, args.host, args.port)
     if seeded:
         print(f"created the demo study {DEMO_SLUG!r} (179 synthetic gaits in 3 datasets)")
-    print(f"database:          {settings.database_url}")
+    # Never print a password that the URL may carry.
+    shown_url = make_url(settings.database_url).render_as_string(hide_password=True)
+    print(f"database:          {shown_url}")
     if demo_exists(settings):
         print(f"participant link:  {where['study']}")
     print(f"dashboard:         {where['dashboard']}")
