@@ -52,7 +52,8 @@ def register(subparsers: Any) -> None:
 
 
 class ProgressBar:
-    """A plain-text progress bar on a stream; one line per message when it is not a terminal."""
+    """A plain-text progress bar on a stream; when it is not a terminal (a log file), one line
+    per new message and per further tenth of the way."""
 
     def __init__(self, stream: TextIO, *, width: int = 30) -> None:
         self._stream = stream
@@ -68,7 +69,9 @@ class ProgressBar:
             filled = round(self._width * percent / 100)
             bar = "#" * filled + "." * (self._width - filled)
             self._stream.write(f"\r[{bar}] {percent:3d}%  {message[:60]:<60}")
-        elif self._last is None or self._last[1] != message:
+        elif (
+            self._last is None or self._last[1] != message or percent // 10 > self._last[0] // 10
+        ):
             self._stream.write(f"[{percent:3d}%] {message}\n")
         self._stream.flush()
         self._last = (percent, message)

@@ -223,3 +223,39 @@ def test_cli_train_shows_progress_and_activates(
         assert "study 'no-such-study' does not exist" in capsys.readouterr().err
     finally:
         get_settings.cache_clear()
+
+
+class _Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bar_on_a_terminal_and_in_a_log() -> None:
+    from service.commands.train import ProgressBar
+
+    log = io.StringIO()
+    bar = ProgressBar(log)
+    for fraction, message in [
+        (0, "a"),
+        (0.05, "a"),
+        (0.12, "a"),
+        (0.15, "b"),
+        (0.5, "b"),
+        (1, "c"),
+    ]:
+        bar.update(fraction, message)
+    bar.close()
+    assert log.getvalue().splitlines() == [
+        "[  0%] a",
+        "[ 12%] a",
+        "[ 15%] b",
+        "[ 50%] b",
+        "[100%] c",
+    ]
+
+    tty = _Tty()
+    bar = ProgressBar(tty, width=10)
+    bar.update(0.5, "half")
+    bar.update(0.5, "half")  # unchanged: nothing written
+    bar.close()
+    assert tty.getvalue() == "\r[#####.....]  50%  " + "half".ljust(60) + "\n"
