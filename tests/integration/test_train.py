@@ -259,3 +259,35 @@ def test_progress_bar_on_a_terminal_and_in_a_log() -> None:
     bar.update(0.5, "half")  # unchanged: nothing written
     bar.close()
     assert tty.getvalue() == "\r[#####.....]  50%  " + "half".ljust(60) + "\n"
+
+
+def test_web_exports_of_labels_and_features_need_a_token(
+    migrated_url: str,
+    module_factory: sessionmaker[Session],
+    rated_study: str,
+    tmp_path: Path,
+) -> None:
+    import secrets
+
+    from fastapi.testclient import TestClient
+
+    from service.accounts import create_user, issue_token
+
+    run_training(module_factory, rated_study, options=TrainingOptions(repeats=2))
+    email = f"g-{secrets.token_hex(4)}@example.org"
+    with session_scope(module_factory) as session:
+        create_user(session, email, "a long enough passphrase 42")
+        token = issue_token(session, email).token
+    settings = Settings(database_url=migrated_url, embedded_worker=False, data_dir=tmp_path)
+    with TestClient(create_app(settings)) as client:
+        url = f"/api/v1/studies/{rated_study}/export/labels.csv"
+        assert client.get(url).status_code in (401, 403)
+        auth = {"Authorization": f"Bearer {token}"}
+        labels = client.get(url, headers=auth)
+        assert labels.status_code == 200, labels.text
+        header, *rows = labels.text.strip().splitlines()
+        assert header.startswith("gait_id,dataset,n_raters,mean_submissive")
+        assert len(rows) == 36
+        features = client.get(f"/api/v1/studies/{rated_study}/export/features.csv", headers=auth)
+        assert features.status_code == 200
+        assert features.text.splitlines()[0] == ",".join(["gait_id", "dataset", *FEATURE_NAMES])
