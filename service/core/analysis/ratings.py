@@ -241,15 +241,24 @@ class _Codes:
     C speed; the Python-level loop runs over the distinct values of a chunk only.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, restore: Callable[[str], str] | None = None) -> None:
         self.index: dict[str, int] = {}
+        self._restore = restore
+        self._raw: dict[str, int] = {}  # spelling in the input -> code, when restoring
 
     def encode(self, values: list[str]) -> NDArray[np.int64]:
         index = self.index
-        for key in dict.fromkeys(values):
-            if key not in index:
-                index[key] = len(index)
-        return np.fromiter(map(index.__getitem__, values), dtype=np.int64, count=len(values))
+        if self._restore is None:
+            for key in dict.fromkeys(values):
+                if key not in index:
+                    index[key] = len(index)
+            lookup = index
+        else:
+            restore, lookup = self._restore, self._raw
+            for key in dict.fromkeys(values):
+                if key not in lookup:
+                    lookup[key] = index.setdefault(restore(key), len(index))
+        return np.fromiter(map(lookup.__getitem__, values), dtype=np.int64, count=len(values))
 
 
 def _fast_lookup(
@@ -400,7 +409,13 @@ class RowsReader:
     forms and both sources give identical tables and identical error messages.
     """
 
-    def __init__(self, columns: Iterable[str], source: str) -> None:
+    def __init__(
+        self,
+        columns: Iterable[str],
+        source: str,
+        *,
+        restore_text: Callable[[str], str] | None = None,
+    ) -> None:
         names = {c.strip() for c in columns if c is not None}
         self.source = source
         if {"item", "rating"} <= names:
@@ -421,9 +436,10 @@ class RowsReader:
                 f"expected {','.join(required)}"
             )
         self.columns = required + tuple(c for c in OPTIONAL_COLUMNS if c in names)
-        self._participants = _Codes()
-        self._gaits = _Codes()
-        self._datasets = _Codes()
+        # restore_text maps an id's spelling in the input back to the id (see responses_csv).
+        self._participants = _Codes(restore_text)
+        self._gaits = _Codes(restore_text)
+        self._datasets = _Codes(restore_text)
         self._gait_dataset: dict[int, int] = {}
         self._parts: dict[str, list[NDArray[Any]]] = {
             name: [] for name in ("participant", "gait", "item", "rating", *OPTIONAL_COLUMNS)

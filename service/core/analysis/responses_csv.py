@@ -14,7 +14,18 @@ from service.core.analysis.ratings import (
     paused_gc,
 )
 
-__all__ = ["read_responses_csv"]
+__all__ = ["read_responses_csv", "unneutralise"]
+
+
+# The project's CSV writers put an apostrophe before text cells that start like a spreadsheet
+# formula (INTERFACES.md, "Files"); ids read back from an export are restored to match the
+# database (an id that itself starts with an apostrophe and one of these is ambiguous either way).
+FORMULA_PREFIXES = ("=", "+", "-", "@", "\t", "\r")
+
+
+def unneutralise(text: str) -> str:
+    """Undo the exports' formula neutralisation: ``'=x`` -> ``=x``; other text is unchanged."""
+    return text[1:] if text[:1] == "'" and text[1:2] in FORMULA_PREFIXES else text
 
 
 def _line(chunk: list[list[str]], first_line: int, index: int) -> int:
@@ -37,6 +48,8 @@ def read_responses_csv(path: str | Path) -> RatingsTable:
     Returns
     -------
     RatingsTable
+        Ids that the exports neutralised as spreadsheet text (``'=...``, ``'-...``) are read
+        back as written in the database.
 
     Raises
     ------
@@ -58,7 +71,7 @@ def read_responses_csv(path: str | Path) -> RatingsTable:
         if header is None:
             raise RatingsError(f"{path}: the file is empty; expected a header row")
         names = [h.strip() for h in header]
-        reader = RowsReader(names, str(path))
+        reader = RowsReader(names, str(path), restore_text=unneutralise)
         positions = {name: names.index(name) for name in reader.columns}
         width = len(names)
         while True:

@@ -261,3 +261,23 @@ def test_wide_form_with_attention_columns() -> None:
     assert set(table.attention_passed[checks].tolist()) == {0}
     assert np.isnan(table.watched_ms[checks]).all()
     assert (table.watched_ms[~checks] == 3000.0).all()
+
+
+def test_ids_neutralised_by_the_exports_are_restored(tmp_path: Path) -> None:
+    from service.csv_safety import neutralise
+
+    ids = ["-walk", "=SUM(A1)", "+1", "@me", "plain", "'quoted"]
+    path = tmp_path / "export.csv"
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["participant_id", "gait_id", "dataset", "item", "rating"])
+        for k, name in enumerate(ids):
+            writer.writerow([neutralise(f"p{k}"), neutralise(name), neutralise("-set"),
+                             "dominant", 3])  # fmt: skip
+    table = read_responses_csv(path)
+    assert sorted(table.gait_ids) == sorted(ids)
+    assert set(table.gait_datasets) == {"-set"}
+    # Through mappings (the database path) nothing is rewritten.
+    rows = [{"participant_id": "p", "gait_id": "'=x", "dataset": "d", "item": "dominant",
+             "rating": 3}]  # fmt: skip
+    assert ratings_from_rows(rows).gait_ids == ("'=x",)
