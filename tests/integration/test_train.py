@@ -291,3 +291,32 @@ def test_web_exports_of_labels_and_features_need_a_token(
         features = client.get(f"/api/v1/studies/{rated_study}/export/features.csv", headers=auth)
         assert features.status_code == 200
         assert features.text.splitlines()[0] == ",".join(["gait_id", "dataset", *FEATURE_NAMES])
+
+
+def test_cli_train_detach_only_enqueues(
+    migrated_url: str,
+    module_factory: sessionmaker[Session],
+    rated_study: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from huey import SqliteHuey
+
+    from service.cli import main
+    from service.config import get_settings
+
+    monkeypatch.setenv("DEMEANOR_DATABASE_URL", migrated_url)
+    monkeypatch.setenv("DEMEANOR_DATA_DIR", str(tmp_path))
+    get_settings.cache_clear()
+    try:
+        assert main(["train", "--study", rated_study, "--repeats", "2", "--detach"]) == 0
+        job_id = int(capsys.readouterr().out.strip())
+    finally:
+        get_settings.cache_clear()
+    with session_scope(module_factory, write=False) as session:
+        job = session.get_one(Job, job_id)
+    assert (job.status, job.params) == ("queued", {"study": rated_study, "repeats": 2, "seed": 0})
+    queue = SqliteHuey("demeanor", filename=str(tmp_path / "demeanor-queue.db"), results=False)
+    assert queue.pending_count() == 1  # waiting for a worker
+    queue.storage.close()
