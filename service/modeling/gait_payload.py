@@ -187,10 +187,10 @@ _JOINTS_KEY = b'"joints"'
 _NUMBER_BYTES = b"0123456789.-+eE"
 _WHITESPACE = b" \t\n\r"
 _BRACKETS_TO_SPACES = bytes.maketrans(b"[]", b"  ")
-# JSON's number grammar beyond what numpy's parser refuses, checked by counting bytes on a copy
-# with every digit as "1" and "E" as "e": a '+' only right after an exponent's 'e', a '.' only
-# between two digits. (A leading zero, as in "01", is the one leniency: it reads as 1.)
-_DIGITS_TO_ONE = bytes.maketrans(b"0123456789E", b"1111111111e")
+# JSON's number grammar beyond what numpy's parser refuses, checked on the bytes as an array:
+# a '+' only right after an exponent's 'e' or 'E', a '.' only between two digits. (A leading
+# zero, as in "01", is the one leniency: it reads as 1.)
+_PLUS, _DOT, _E, _UPPER_E, _ZERO, _NINE = b"+.eE09"
 _FRAME_SKELETON = b"[" + b",".join([b"[,,]"] * N_JOINTS) + b"]"
 _PLACEHOLDER = b"0"
 
@@ -198,9 +198,10 @@ _PLACEHOLDER = b"0"
 def _fast_single_gait(body: bytes) -> tuple[dict[str, Any], NDArray[np.float64]] | None:
     """(the body's object with joints = 0, the (T, 16, 3) joints), or None to take the general
     path. Never raises: anything unusual is left to the general path and its messages."""
-    if body.count(_JOINTS_KEY) != 1:
+    found = body.find(_JOINTS_KEY)
+    if found < 0:
         return None
-    key = body.index(_JOINTS_KEY) + len(_JOINTS_KEY)
+    key = found + len(_JOINTS_KEY)
     colon = len(body) - len(body[key:].lstrip(_WHITESPACE))
     if body[colon : colon + 1] != b":":
         return None
@@ -214,9 +215,9 @@ def _fast_single_gait(body: bytes) -> tuple[dict[str, Any], NDArray[np.float64]]
     n_frames = (len(skeleton) - 1) // (len(_FRAME_SKELETON) + 1)
     if n_frames < 1 or skeleton != b"[" + b",".join([_FRAME_SKELETON] * n_frames) + b"]":
         return None  # whitespace, strings, literals, a ragged or wrongly shaped array
-    digits = segment.translate(_DIGITS_TO_ONE)
-    pluses = digits.count(b"+")
-    if (pluses and pluses != digits.count(b"e+")) or digits.count(b".") != digits.count(b"1.1"):
+    if body.find(_JOINTS_KEY, end) >= 0:
+        return None  # a second "joints" (in a string?) would make the cut ambiguous
+    if not _json_number_grammar(np.frombuffer(segment, dtype=np.uint8)):
         return None
     try:
         values = np.loadtxt([segment.translate(_BRACKETS_TO_SPACES)], delimiter=",")
@@ -227,6 +228,20 @@ def _fast_single_gait(body: bytes) -> tuple[dict[str, Any], NDArray[np.float64]]
     if type(joints) is not int or joints != 0 or values.size != n_frames * N_JOINTS * 3:
         return None
     return obj, values.reshape(n_frames, N_JOINTS, 3)
+
+
+def _json_number_grammar(text: NDArray[np.uint8]) -> bool:
+    """The '+' and '.' rules above, for the bytes of an array of numbers (never at its ends)."""
+    pluses = np.flatnonzero(text == _PLUS)
+    if pluses.size and not np.isin(text[pluses - 1], (_E, _UPPER_E)).all():
+        return False
+    dots = np.flatnonzero(text == _DOT)
+    if not dots.size:
+        return True
+    before, after = text[dots - 1], text[dots + 1]
+    return bool(
+        ((before >= _ZERO) & (before <= _NINE) & (after >= _ZERO) & (after <= _NINE)).all()
+    )
 
 
 def _joint_array(joints: Any, *, where: str, check_bools: bool) -> NDArray[np.float64]:
