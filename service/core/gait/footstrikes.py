@@ -28,6 +28,16 @@ __all__ = [
 
 _FEET: Final = (JOINT_INDEX["left_foot"], JOINT_INDEX["right_foot"])
 _HIPS: Final = (JOINT_INDEX["left_hip"], JOINT_INDEX["right_hip"])
+
+
+def _pair(first: int, second: int) -> slice | list[int]:
+    """Selects joints (first, second): a slice (so a view, not a copy) when first < second."""
+    return slice(first, second + 1, second - first) if first < second else [first, second]
+
+
+# q[_FEET_PAIR] is (left foot, right foot), q[_HIPS_PAIR] (left hip, right hip).
+_FEET_PAIR: Final = _pair(*_FEET)
+_HIPS_PAIR: Final = _pair(*_HIPS)
 _ROOT: Final = JOINT_INDEX["root"]
 
 # A strike candidate is the lowest point of that foot within +-LOCAL_MIN_S (shorter than any
@@ -133,17 +143,42 @@ def sliding_min(a: NDArray[np.float64], half: int) -> NDArray[np.float64]:
     min(m_s[t], m_s[t + w - s]). That is ceil(log2 w) + 1 whole-array ``np.minimum`` passes,
     several times faster than a filter call per row on short rows.
     """
-    if half < 1:
-        return a.copy()
-    pad = np.full((*a.shape[:-1], half), np.inf)
+    return _sliding_mins(a, (half,))[0]
+
+
+def _sliding_mins(a: NDArray[np.float64], halves: tuple[int, ...]) -> list[NDArray[np.float64]]:
+    """``sliding_min(a, h)`` for each h in ``halves``, sharing one sparse table.
+
+    The ends are padded by P = max(halves) samples of +inf; the window [t - h, t + h] of
+    ``a`` is then [t + P - h, t + P + h] of the padded row, covered by the two windows of the
+    largest power of two s <= 2 h + 1 that start at t + P - h and t + P + h + 1 - s.
+    """
+    pad_len = max(halves)
+    if pad_len < 1:
+        return [a.copy() for _ in halves]
+    pad = np.full((*a.shape[:-1], pad_len), np.inf)
     m = np.concatenate((pad, a, pad), axis=-1)
-    width = 2 * half + 1
+    levels = {1: m}
     span = 1
-    while 2 * span <= width:
+    while 2 * span <= 2 * pad_len + 1:
         m = np.minimum(m[..., :-span], m[..., span:])
         span *= 2
+        levels[span] = m
     n = a.shape[-1]
-    return np.minimum(m[..., :n], m[..., width - span : width - span + n])
+    out = []
+    for half in halves:
+        if half < 1:
+            out.append(a.copy())
+            continue
+        width = 2 * half + 1
+        span = 1
+        while 2 * span <= width:
+            span *= 2
+        level = levels[span]
+        first = pad_len - half
+        second = first + width - span
+        out.append(np.minimum(level[..., first : first + n], level[..., second : second + n]))
+    return out
 
 
 def _leg_length(q: NDArray[np.float64], step: int = 1) -> NDArray[np.float64]:
@@ -152,28 +187,38 @@ def _leg_length(q: NDArray[np.float64], step: int = 1) -> NDArray[np.float64]:
     ``step`` > 1 averages every step-th frame only: enough for a size scale (the strike
     thresholds), and cheaper.
     """
-    total = np.zeros(q.shape[2])
-    for hip, foot in zip(_HIPS, _FEET, strict=True):
-        leg = q[hip, :, :, ::step] - q[foot, :, :, ::step]
-        total += np.sqrt(np.einsum("c...,c...->...", leg, leg)).mean(axis=-1)
-    return total / 2.0
+    leg = q[_HIPS_PAIR, :, :, ::step] - q[_FEET_PAIR, :, :, ::step]
+    length = np.einsum("fc...,fc...->f...", leg, leg)
+    per_leg = np.add.reduce(np.sqrt(length, out=length), axis=-1) / length.shape[-1]
+    return np.asarray((per_leg[0] + per_leg[1]) / 2.0)
+
+
+def _step_speed(feet: NDArray[np.float64], fps: float) -> NDArray[np.float64]:
+    """|p[t+1] - p[t]| fps of each foot, shape (2, N, T - 1), from ``feet`` (2, 3, N, T)."""
+    steps = feet[..., 1:] - feet[..., :-1]
+    length = np.einsum("fc...,fc...->f...", steps, steps)
+    return np.sqrt(length, out=length) * fps
 
 
 def _strikes(
-    feet: NDArray[np.float64], fps: float, leg_length: NDArray[np.float64]
+    feet: NDArray[np.float64],
+    fps: float,
+    leg_length: NDArray[np.float64],
+    step_speed: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
     """Foot strikes of a batch as (foot, gait, landing frame, lowest frame), sorted in that order.
 
     ``feet`` has shape (2, 3, N, T): the coordinates of the left and right foot trajectories;
-    ``leg_length`` (N,) sets the smallest lift that counts as a step.
+    ``leg_length`` (N,) sets the smallest lift that counts as a step; ``step_speed`` is
+    ``_step_speed(feet, fps)`` if the caller already has it.
     """
     n_frames = feet.shape[-1]
     height = feet[:, 1]
-    steps = feet[..., 1:] - feet[..., :-1]
-    step_speed = np.sqrt(np.einsum("fc...,fc...->f...", steps, steps)) * fps
+    if step_speed is None:
+        step_speed = _step_speed(feet, fps)
     # Speed at a frame: the slower of the steps into and out of it, so the first frame of a stance
     # (arrived at quickly, left at rest) counts as slow.
-    speed = np.empty_like(height)
+    speed = np.empty(height.shape)
     speed[..., 0] = step_speed[..., 0]
     speed[..., -1] = step_speed[..., -1]
     np.minimum(step_speed[..., :-1], step_speed[..., 1:], out=speed[..., 1:-1])
@@ -182,52 +227,65 @@ def _strikes(
     # capture whose floor level drifts, or a walk up a slope, keeps every stance near 0; the
     # band is a share of the 95th percentile (nearest rank) of that height.
     ground_half = max(1, int(np.ceil(GROUND_WINDOW_S * fps)))
-    lift = height - sliding_min(height, min(ground_half, n_frames))
+    half_window = max(1, int(np.ceil(LOCAL_MIN_S * fps)))
+    ground, lowest_near = _sliding_mins(
+        height, (min(ground_half, n_frames), min(half_window, n_frames))
+    )
+    lift = np.subtract(height, ground, out=ground)
     rank = int(np.ceil(0.95 * (n_frames - 1)))
     span = np.partition(lift, rank, axis=-1)[..., rank, None]
     # A foot that never rises by MIN_LIFT leg lengths is not stepping (noise while standing).
     span = np.maximum(span, MIN_LIFT * leg_length[None, :, None])
     near_ground = lift <= GROUND_BAND * span
-    mean_speed = step_speed.mean(axis=-1, keepdims=True)
+    mean_speed = (np.add.reduce(step_speed, axis=-1) / step_speed.shape[-1])[..., None]
     # Swinging: lifted well off the ground, or moving faster than average clear of it (a clip
     # may begin with a foot already on its way down).
     swinging = (lift > LIFT_BAND * span) | ((speed > mean_speed) & ~near_ground)
 
-    half_window = max(1, int(np.ceil(LOCAL_MIN_S * fps)))
-    local_min = height <= sliding_min(height, min(half_window, n_frames))
-    # np.flatnonzero and integer division: several times faster than np.nonzero on 3-D masks.
-    flat = np.flatnonzero(local_min & near_ground)
-    foot_i, rest = np.divmod(flat, height.shape[1] * n_frames)
-    gait_i, frame_i = np.divmod(rest, n_frames)
+    local_min = height <= lowest_near
+    # Candidates as flat indices into the (2, N, T) arrays (row = foot * N + gait): one
+    # np.flatnonzero, several times faster than np.nonzero on 3-D masks.
+    at = np.flatnonzero(local_min & near_ground)
+    row = at // n_frames
     # Slow: the foot comes to rest within +-SETTLE_S of the candidate (at heel contact the ankle
-    # is often still moving while it is already at its lowest). Checked on the few candidates
-    # only; clipping the window at the clip's ends is the "nearest" edge rule of a filter.
+    # is often still moving while it is already at its lowest): the sliding minimum of the
+    # speed, clipped at the clip's ends (the "nearest" edge rule of a filter).
     reach = max(1, int(np.ceil(SETTLE_S * fps)))
-    window = np.clip(frame_i[:, None] + np.arange(-reach, reach + 1), 0, n_frames - 1)
-    slowest = speed[foot_i[:, None], gait_i[:, None], window].min(axis=1, initial=np.inf)
-    slow = slowest <= SLOW_FRACTION * mean_speed[foot_i, gait_i, 0]
-    foot_i, gait_i, frame_i = foot_i[slow], gait_i[slow], frame_i[slow]
-    if gait_i.size == 0:
-        return foot_i, gait_i, frame_i, frame_i
+    slowest = _sliding_mins(speed, (reach,))[0].reshape(-1)[at]
+    slow = slowest <= SLOW_FRACTION * mean_speed.reshape(-1)[row]
+    at, row = at[slow], row[slow]
+    if at.size == 0:
+        return at, at, at, at
 
-    # A strike needs a swing (a swinging frame) since the previous candidate of the same foot:
-    # this keeps one strike per stance and none while the subject stands still.
-    lifts = np.cumsum(swinging, axis=-1)[foot_i, gait_i, frame_i]
-    new_group = np.ones(gait_i.size, dtype=bool)
-    new_group[1:] = (gait_i[1:] != gait_i[:-1]) | (foot_i[1:] != foot_i[:-1])
-    lifts_before = np.where(new_group, 0, np.concatenate(([0], lifts[:-1])))
-    valid = lifts > lifts_before
-    foot_i, gait_i, lowest = foot_i[valid], gait_i[valid], frame_i[valid]
+    # A strike needs a swing (a swinging frame) since the previous candidate of the same foot
+    # (or since the clip's start for its first): this keeps one strike per stance and none while
+    # the subject stands still. The latest swinging frame at or before each candidate, by a
+    # binary search among the swinging frames, must come after that bound.
+    row_start = row * n_frames
+    bound = row_start - 1
+    same_row = row[1:] == row[:-1]
+    bound[1:] = np.where(same_row, at[:-1], bound[1:])
+    swings = np.flatnonzero(swinging)
+    latest = np.searchsorted(swings, at, side="right") - 1
+    valid = latest >= 0
+    valid[valid] = swings[latest[valid]] > bound[valid]
+    at, row, row_start = at[valid], row[valid], row_start[valid]
+    lowest = at - row_start
+    foot_i, gait_i = np.divmod(row, height.shape[1])
     # The strike's time is the landing: the first frame of the run of settled frames (on the
     # ground and at rest) that holds the lowest point. A flat stance with capture noise has its
     # lowest point anywhere in the stance; its landing is sharp.
     settled = near_ground & (speed <= SLOW_FRACTION * mean_speed)
     begins = settled.copy()
     begins[..., 1:] &= ~settled[..., :-1]
-    run_start = np.maximum.accumulate(np.where(begins, np.arange(n_frames), 0), axis=-1)
-    landing = np.where(
-        settled[foot_i, gait_i, lowest], run_start[foot_i, gait_i, lowest], lowest
-    )
+    # The run holding a settled lowest frame begins at the last run start at or before it, which
+    # lies in the same row (a run at a row's first frame starts there): a binary search among the
+    # few run starts instead of a running maximum over every frame.
+    starts = np.flatnonzero(begins)
+    landing = lowest
+    if starts.size:
+        first = starts[np.maximum(np.searchsorted(starts, at, side="right") - 1, 0)]
+        landing = np.where(settled.reshape(-1)[at], first - row_start, lowest)
     # Too soon after the previous strike of the same foot: a second dip of the same stance.
     if landing.size > 1:
         soon = np.zeros(landing.size, dtype=bool)
@@ -300,15 +358,19 @@ def stride_and_cycle_components(
     q: NDArray[np.float64],
     fps: float,
     forward: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    *,
+    step_speed: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
     """``stride_and_cycle_batch`` on frames already in the layout of ``to_components``.
 
-    ``forward`` is the per-frame heading from ``heading_xz(q)``, if already computed.
+    ``forward`` is the per-frame heading from ``heading_xz(q)``, and ``step_speed`` the feet's
+    speed per step, |p[t+1] - p[t]| fps of (left foot, right foot) in shape (2, N, T - 1), if
+    the caller has already computed them.
     """
     n_gaits, n_frames = q.shape[2:]
-    feet = q[list(_FEET)]  # (2, 3, N, T)
+    feet = q[_FEET_PAIR]  # (2, 3, N, T)
     scale = _leg_length(q, _SCALE_STEP)
-    foot_i, gait_i, frame_i, lowest = _strikes(feet, fps, scale)
+    foot_i, gait_i, frame_i, lowest = _strikes(feet, fps, scale, step_speed)
 
     stride: NDArray[np.float64] = np.zeros(n_gaits)
     cycle: NDArray[np.float64] = np.zeros(n_gaits)
@@ -333,8 +395,10 @@ def stride_and_cycle_components(
     # Fallbacks, for the gaits without a pair of strikes.
     todo = ~has_pairs
     sub = q[:, :, todo]
-    fx, fz = forward if forward is not None else heading_xz(q)
-    fx, fz = fx[todo], fz[todo]
+    if forward is None:
+        fx, fz = heading_xz(sub)
+    else:
+        fx, fz = forward[0][todo], forward[1][todo]
     leg_length = _leg_length(sub)
     d = (sub[_FEET[0], 0] - sub[_FEET[1], 0]) * fx + (sub[_FEET[0], 2] - sub[_FEET[1], 2]) * fz
     # Each extremum is the centre of the frames within TIE_TOLERANCE leg lengths of it (exact
@@ -392,7 +456,7 @@ def detect_foot_strikes(gait: Gait) -> dict[str, NDArray[np.intp]]:
     where the foot's height reaches a local minimum while its speed is low).
     """
     q = to_components(gait.frames[None])
-    foot_i, _, frame_i, _ = _strikes(q[list(_FEET)], gait.fps, _leg_length(q, _SCALE_STEP))
+    foot_i, _, frame_i, _ = _strikes(q[_FEET_PAIR], gait.fps, _leg_length(q, _SCALE_STEP))
     return {"left": frame_i[foot_i == 0], "right": frame_i[foot_i == 1]}
 
 
