@@ -9,7 +9,6 @@ every other process without a restart, at the cost of one tiny query per interva
 from __future__ import annotations
 
 import hashlib
-import pickle
 import threading
 import time
 from dataclasses import dataclass
@@ -21,6 +20,7 @@ from numpy.typing import NDArray
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.core.classifier.labels import LEVEL3_OF_LEVEL5, LEVELS5
+from service.core.classifier.serialization import ModelFormatError, from_bytes, to_bytes
 from service.core.gait import Gait
 from service.core.gait.features import FEATURE_NAMES, FEATURE_VERSION, compute_features_many
 from service.db.engine import session_scope
@@ -43,16 +43,13 @@ NO_MODEL_DETAIL = "no classifier has been trained yet"
 
 
 def dump_artifact(*, level5: Any, level3: Any, feature_names: list[str]) -> tuple[bytes, str]:
-    """Pickle the fitted estimators; returns the bytes and their SHA-256 hex digest."""
-    blob = pickle.dumps(
-        {
-            "format": ARTIFACT_FORMAT,
-            "level5": level5,
-            "level3": level3,
-            "feature_version": FEATURE_VERSION,
-            "feature_names": list(feature_names),
-        },
-        protocol=pickle.HIGHEST_PROTOCOL,
+    """The fitted pair as bytes (``service.core.classifier.serialization``: a JSON header with
+    the feature, scikit-learn and numpy versions, then the pickle) and their SHA-256 digest."""
+    blob = to_bytes(
+        {"level5": level5, "level3": level3},
+        feature_names=feature_names,
+        feature_version=FEATURE_VERSION,
+        metadata={"artifact_format": ARTIFACT_FORMAT},
     )
     return blob, hashlib.sha256(blob).hexdigest()
 
@@ -167,10 +164,16 @@ def load_model_version(version: ModelVersion) -> LoadedModel:
             f"model version {version.id} was trained on feature version "
             f"{version.feature_version!r}, this server computes {FEATURE_VERSION!r}; train again"
         )
-    payload = pickle.loads(version.artifact)  # trusted: our own database
-    if not isinstance(payload, dict) or payload.get("format") != ARTIFACT_FORMAT:
+    try:
+        # Unpickles: trusted, these bytes were written by this application into its database.
+        loaded = from_bytes(version.artifact, expected_feature_version=FEATURE_VERSION)
+    except ModelFormatError as exc:
+        raise ServiceUnavailable(f"model version {version.id} cannot be served: {exc}") from exc
+    payload = loaded.model
+    if not isinstance(payload, dict) or set(payload) != {"level5", "level3"}:
         raise ServiceUnavailable(
-            f"model version {version.id} has an artifact in an unknown format; train again"
+            f"model version {version.id} holds {loaded.header.estimator}, not the five- and "
+            "three-level classifiers; train again"
         )
     return LoadedModel(
         version_id=version.id,

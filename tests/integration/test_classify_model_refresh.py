@@ -89,3 +89,27 @@ def test_damaged_artifact_is_refused_with_503(
     assert response.status_code == 503
     assert f"model version {version_id} is damaged" in response.json()["detail"]
     store_trained_model(factory, seed=6)  # leave a sound model active for later tests
+
+
+def test_artifact_from_another_scikit_learn_answers_503(
+    migrated_url: str, factory: sessionmaker[Session], tmp_path: Path
+) -> None:
+    import hashlib
+
+    import sklearn
+
+    version_id = store_trained_model(factory, seed=7)
+    with session_scope(factory) as session:
+        version = model_rows.get_model_version(session, version_id)
+        current = f'"sklearn_version": "{sklearn.__version__}"'.encode()
+        older = f'"sklearn_version": "{"0" * len(sklearn.__version__.split(".")[0])}'
+        older += sklearn.__version__[len(sklearn.__version__.split(".")[0]) :] + '"'
+        assert current in version.artifact and len(older) == len(current)
+        version.artifact = version.artifact.replace(current, older.encode(), 1)
+        version.artifact_sha256 = hashlib.sha256(version.artifact).hexdigest()
+    with _client(migrated_url, tmp_path, 0) as client:
+        response = client.post("/classify", json=gait_body())
+    assert response.status_code == 503
+    assert f"model version {version_id} cannot be served" in response.json()["detail"]
+    assert "retrain the model" in response.json()["detail"]
+    store_trained_model(factory, seed=8)  # leave a sound model active for later tests
