@@ -174,6 +174,8 @@ def test_reaper_requeues_a_crashed_workers_job_and_it_then_runs(
     done = _job(factory, job_id)
     assert (done.status, done.attempts, done.result) == ("succeeded", 2, {"echo": 5})
     assert _job(factory, fresh_id).status == "running"
+    with session_scope(factory) as session:  # leave no running job behind for other tests
+        job_rows.fail_job(session, fresh_id, error="test over")
 
 
 def test_reaper_fails_a_job_whose_attempts_are_used_up(factory: sessionmaker[Session]) -> None:

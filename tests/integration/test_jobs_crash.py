@@ -98,7 +98,8 @@ def test_sigkilled_worker_job_is_retried_by_another(
         first.wait(10)
         time.sleep(1.5)  # its heartbeat goes stale
         report = system.reap()
-        assert report.requeued == [job_id]
+        # (the database is shared with other tests: count only this test's job)
+        assert job_id in report.requeued
         second = _start_worker(script)
         done = _wait(factory, job_id, lambda j: j.status in ("succeeded", "failed"))
         assert (done.status, done.attempts) == ("succeeded", 2)
