@@ -7,7 +7,6 @@ rate so the cost per gait is a few vectorised passes over its frames.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Iterable, Sequence
 from typing import Final
 
@@ -15,7 +14,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.core.gait.footstrikes import heading_xz, stride_and_cycle_components, to_components
-from service.core.gait.gait import JOINT_INDEX, N_JOINTS, Gait
+from service.core.gait.frame_kernels import VALUE_ROWS as _ROW
+from service.core.gait.frame_kernels import frame_values
+from service.core.gait.gait import N_JOINTS, Gait
 
 __all__ = [
     "FEATURE_NAMES",
@@ -62,39 +63,9 @@ N_FEATURES: Final = len(FEATURE_NAMES)
 # Bump when any feature's definition changes, so stored feature vectors can be recomputed.
 FEATURE_VERSION: Final = "1"
 
-_J = JOINT_INDEX
-
-
-def _in_index_order(*names: str) -> tuple[slice | NDArray[np.intp], NDArray[np.intp]]:
-    """A selector of these joints sorted by joint index, and where each named joint sits in it.
-
-    The selector is a slice when the sorted indices are evenly spaced, so that ``q[selector]``
-    is a view rather than a copy (the hands, head and feet are every third joint).
-    """
-    idx = sorted(_J[name] for name in names)
-    step = idx[1] - idx[0] if len(idx) > 1 else 1
-    even = step > 0 and all(b - a == step for a, b in itertools.pairwise(idx))
-    selector: slice | NDArray[np.intp] = (
-        slice(idx[0], idx[-1] + 1, step) if even else np.array(idx)
-    )
-    return selector, np.array([idx.index(_J[name]) for name in names])
-
-
-# Features 7-10 and 13-27, each named joint's row in the sorted selection.
-_DIST_SELECT, _DIST_ORDER = _in_index_order("right_hand", "left_hand", "right_foot", "left_foot")
-_MOVING_SELECT, _MOVING_ORDER = _in_index_order(
-    "right_hand", "left_hand", "head", "right_foot", "left_foot"
-)
-# The feet (left, right) within the moving joints: their velocities serve the foot strikes.
-_FEET_IN_MOVING: slice | NDArray[np.intp] = _MOVING_ORDER[[4, 3]]
-_LEFT_FOOT_ROW, _RIGHT_FOOT_ROW = (int(i) for i in _MOVING_ORDER[[4, 3]])
-if _RIGHT_FOOT_ROW == _LEFT_FOOT_ROW + 1:
-    _FEET_IN_MOVING = slice(_LEFT_FOOT_ROW, _LEFT_FOOT_ROW + 2)
 # Gaits are stacked into batches of about this many frames: big enough to amortise numpy's
 # per-call overhead, small enough for the working arrays to stay in the CPU cache.
 _BATCH_FRAMES = 4800
-# The foot strikes are found for this many chunks at once.
-_STRIDE_CHUNKS = 1
 
 
 def _over_time(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -102,35 +73,6 @@ def _over_time(a: NDArray[np.float64]) -> NDArray[np.float64]:
     pairwise sum divided by the count), without ``mean``'s per-call Python overhead, which adds
     up over the means of a batch."""
     return np.asarray(np.add.reduce(a, axis=-1) / a.shape[-1])
-
-
-def _cross_norms(
-    a: NDArray[np.float64], b: NDArray[np.float64], out: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """|a_k x b_k| of vectors stored (k, 3, ...), written to ``out`` of shape (k, ...).
-
-    Per component c_x = a_y b_z - a_z b_y (and cyclically), then sqrt((c_x^2 + c_y^2) + c_z^2).
-    """
-    ax, ay, az = a[:, 0], a[:, 1], a[:, 2]
-    bx, by, bz = b[:, 0], b[:, 1], b[:, 2]
-    cx = np.multiply(ay, bz, out=out)
-    cx -= az * by
-    cy = az * bx
-    cy -= ax * bz
-    cz = ax * by
-    cz -= ay * bx
-    cx *= cx
-    cy *= cy
-    cx += cy
-    cz *= cz
-    cx += cz
-    return np.sqrt(cx, out=cx)
-
-
-def _norm(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    """|a| of vectors stored (k, 3, ...) component-second, shape (k, ...)."""
-    squared = np.einsum("kc...,kc...->k...", a, a)
-    return np.sqrt(squared, out=squared)
 
 
 def features_from_frames(frames: NDArray[np.float64], fps: float) -> NDArray[np.float64]:
@@ -175,37 +117,6 @@ def features_from_frames(frames: NDArray[np.float64], fps: float) -> NDArray[np.
     return out[0].copy() if single else out
 
 
-def _extent(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    """max - min over the first (joint) axis."""
-    span = np.maximum.reduce(a, axis=0)
-    span -= np.minimum.reduce(a, axis=0)
-    return np.asarray(span)
-
-
-def _box_volume(
-    q: NDArray[np.float64], fx: NDArray[np.float64], fz: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """Per-frame volume of the bounding box in the heading-aligned axes, shape (N, T).
-
-    Extents along forward f = (fx, 0, fz), up, and side f x up = (-fz, 0, fx): for each axis
-    max_j(p_j . a) - min_j(p_j . a) over the 16 joints.
-    """
-    # Both horizontal projections of all 16 joints in one einsum pass over the x and z planes
-    # of q (a view): p . f = x fx + z fz and p . s = x (-fz) + z fx, summed in that order.
-    axes = np.empty((2, 2, *fx.shape))
-    axes[0, 0] = fx
-    axes[0, 1] = fz
-    np.negative(fz, out=axes[1, 0])
-    axes[1, 1] = fx
-    proj = np.einsum("jcnt,acnt->ajnt", q[:, ::2], axes)
-    extents = np.maximum.reduce(proj, axis=1)
-    extents -= np.minimum.reduce(proj, axis=1)
-    box = extents[0]
-    box *= _extent(q[:, 1])
-    box *= extents[1]
-    return box
-
-
 def _features_from_components(q: NDArray[np.float64], fps: float) -> NDArray[np.float64]:
     """``features_from_frames`` on frames already in the (16, 3, N, T) layout; returns (N, 29)."""
     n_gaits, n_frames = q.shape[2:]
@@ -235,81 +146,47 @@ def _frame_features(
     step_speed: NDArray[np.float64],
 ) -> None:
     """Features 1-27 (the per-frame means) into rows 0-26 of ``out`` (29, N), and the feet's
-    speed per step |p[t+1] - p[t]| fps, (left, right), into ``step_speed`` (2, N, T - 1)."""
+    speed per step |p[t+1] - p[t]| fps, (left, right), into ``step_speed`` (2, N, T - 1).
+
+    The per-frame arithmetic is one compiled pass (``frame_kernels.frame_values``); the means,
+    arctangents and unit conversions are whole-array numpy calls.
+    """
     n_gaits, n_frames = q.shape[2:]
-
-    # 1. volume of the heading-aligned bounding box.
     fx, fz = heading_xz(q)
-    out[0] = _over_time(_box_volume(q, fx, fz))
+    values, speed, accel, jerk = frame_values(q, fx, fz)
 
-    # Operand pairs of the four cross products, stacked (4, 3, N, T) so that one set of passes
-    # serves them all: (u, w) of the shoulder triangle at the neck, u = l_sh - neck and
-    # w = r_sh - neck; the two triangles (rh - lh, neck - lh) and (rf - lf, root - lf); and
-    # (head, back) at the neck, head = head - neck and back = neck - spine.
-    neck, root = q[_J["neck"]], q[_J["root"]]
-    lhand, lfoot = q[_J["left_hand"]], q[_J["left_foot"]]
-    left = np.empty((4, 3, n_gaits, n_frames))
-    right = np.empty_like(left)
-    u, w, head, back = left[0], right[0], left[3], right[3]
-    np.subtract(q[_J["left_shoulder"]], neck, out=u)
-    np.subtract(q[_J["right_shoulder"]], neck, out=w)
-    np.subtract(q[_J["right_hand"]], lhand, out=left[1])
-    np.subtract(neck, lhand, out=right[1])
-    np.subtract(q[_J["right_foot"]], lfoot, out=left[2])
-    np.subtract(root, lfoot, out=right[2])
-    np.subtract(q[_J["head"]], neck, out=head)
-    np.subtract(neck, q[_J["spine"]], out=back)
-    # Rows: |u x w| (twice the shoulder triangle's area), the two doubled triangle areas,
-    # |head x back|, and (row 4) the back's horizontal length |back_xz|.
-    sines = np.empty((5, n_gaits, n_frames))
-    _cross_norms(left, right, out=sines[:4])
-    horizontal = np.multiply(back[0], back[0], out=sines[4])
-    horizontal += back[2] * back[2]
-    np.sqrt(horizontal, out=horizontal)
+    # 1, 7-10: volume and distances; 11-12: triangle areas |(b - a) x (c - a)| / 2.
+    out[0] = _over_time(values[_ROW["volume"]])
+    out[6:10] = _over_time(values[_ROW["dist_rhand"] : _ROW["dist_lfoot"] + 1])
+    out[10:12] = 0.5 * _over_time(values[_ROW["area_hands_neck"] : _ROW["area_feet_root"] + 1])
 
-    # 11-12. triangle areas |(b - a) x (c - a)| / 2.
-    out[10:12] = 0.5 * _over_time(sines[1:3])
-
-    # 2-6. angles atan2(|a x b|, a . b). The shoulder triangle (neck, l_sh, r_sh): with
-    # e = l_sh - r_sh = u - w the three corner cross products all have the magnitude |u x w|,
-    # so its angles are atan2(|u x w|, (u . w, -(w . e), u . e)). At the neck, head against
-    # the back (neck -> head and neck -> spine = -back): atan2(|head x back|, -(head . back));
-    # the trunk's tilt from the vertical: atan2(|back_xz|, back_y).
-    e = u - w
-    cosines = np.empty((5, n_gaits, n_frames))
-    np.einsum("c...,c...->...", u, w, out=cosines[0])
-    np.einsum("c...,c...->...", w, e, out=cosines[1])
-    np.einsum("c...,c...->...", u, e, out=cosines[2])
-    np.einsum("c...,c...->...", head, back, out=cosines[3])
-    np.negative(cosines[1], out=cosines[1])
-    np.negative(cosines[3], out=cosines[3])
-    cosines[4] = back[1]
+    # 2-6. angles atan2(|a x b|, a . b): the shoulder triangle's three corners share |u x w|;
+    # head against the back atan2(|head x back|, -(head . back)); the trunk's tilt from the
+    # vertical atan2(|back_xz|, back_y).
     angles = np.empty((5, n_gaits, n_frames))
-    np.arctan2(sines[0], cosines[:3], out=angles[:3])
-    np.arctan2(sines[3:], cosines[3:], out=angles[3:])
+    np.arctan2(
+        values[_ROW["sin_shoulders"]],
+        values[_ROW["cos_neck"] : _ROW["cos_lshoulder"] + 1],
+        out=angles[:3],
+    )
+    np.arctan2(
+        values[_ROW["sin_head_back"] : _ROW["back_horizontal"] + 1],
+        values[_ROW["cos_head_back"] : _ROW["back_vertical"] + 1],
+        out=angles[3:],
+    )
     mean_angles = np.degrees(_over_time(angles))
     out[1:4] = mean_angles[:3]
     out[5] = mean_angles[3]
     out[4] = mean_angles[4]
 
-    # 7-10. distances to the root (the hands and feet are one strided view of q).
-    out[6:10] = _over_time(_norm(q[_DIST_SELECT] - root))[_DIST_ORDER]
-
-    # 13-27. speed, acceleration and jerk magnitudes of hands, head and feet, all five joints in
-    # one (5, 3, N, T) view. The differences are taken unscaled and each mean magnitude scaled
-    # once: mean|D^n p| fps^n = mean|D^n p fps^n|. The feet's |D p| fps, their speed per frame,
-    # is handed on to the foot-strike detection rather than computed again.
-    diff = q[_MOVING_SELECT]
-    for order in (1, 2, 3):
+    # 13-27. mean magnitudes of the unscaled differences, scaled once:
+    # mean|D^n p| fps^n = mean|D^n p fps^n|. A clip too short for an order observed no change.
+    for order, magnitude in enumerate((speed, accel, jerk), start=1):
         rows = slice(12 + 5 * (order - 1), 17 + 5 * (order - 1))
-        if n_frames > order:
-            diff = diff[..., 1:] - diff[..., :-1]
-            magnitude = _norm(diff)
-            if order == 1:
-                np.multiply(magnitude[_FEET_IN_MOVING], fps, out=step_speed)
-            out[rows] = (_over_time(magnitude) * fps**order)[_MOVING_ORDER]
-        else:
-            out[rows] = 0.0
+        out[rows] = _over_time(magnitude) * fps**order if n_frames > order else 0.0
+    # The feet's speed per step (rows 4 and 3 of ``speed``: left foot, right foot) serves the
+    # foot strikes rather than being computed again.
+    np.multiply(speed[4:2:-1], fps, out=step_speed)
 
 
 def compute_features(gait: Gait) -> NDArray[np.float64]:
@@ -352,24 +229,14 @@ def compute_features_many(
     for i, gait in enumerate(items):
         groups.setdefault((gait.n_frames, gait.fps), []).append(i)
     for (n_frames, fps), members in groups.items():
-        # Chunks of about _BATCH_FRAMES frames for the per-frame features, each computed right
-        # after its gaits are copied in (while they are in the cache); the foot strikes, whose
-        # cost is mostly numpy's per-call overhead, once per up to _STRIDE_CHUNKS chunks.
-        chunk = batch_size if batch_size is not None else max(1, _BATCH_FRAMES // n_frames)
-        span = chunk * _STRIDE_CHUNKS
-        for first in range(0, len(members), span):
-            rows = members[first : first + span]
-            q = np.empty((N_JOINTS, 3, len(rows), n_frames))
-            values = np.empty((N_FEATURES, len(rows)))
-            step_speed = np.empty((2, len(rows), n_frames - 1))
-            for start in range(0, len(rows), chunk):
-                part = slice(start, min(start + chunk, len(rows)))
-                # Straight into the computing layout: one strided copy per gait.
-                for k, i in enumerate(rows[part], start=start):
-                    q[:, :, k, :] = items[i].frames.transpose(1, 2, 0)
-                _frame_features(q[:, :, part], fps, values[:, part], step_speed[:, part])
-            _gait_cycle_features(q, fps, values, step_speed)
-            out[rows] = values.T
+        size = batch_size if batch_size is not None else max(1, _BATCH_FRAMES // n_frames)
+        for start in range(0, len(members), size):
+            chunk = members[start : start + size]
+            # Straight into the computing layout: one strided copy per gait, no stacked copy.
+            q = np.empty((N_JOINTS, 3, len(chunk), n_frames))
+            for k, i in enumerate(chunk):
+                q[:, :, k, :] = items[i].frames.transpose(1, 2, 0)
+            out[chunk] = _features_from_components(q, fps)
     return out
 
 
