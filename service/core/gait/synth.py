@@ -4,6 +4,10 @@ The walker is kinematic, not dynamic: the feet follow a stance/swing cycle (plan
 ground during stance, a smooth arc during swing), the pelvis moves at constant speed with the
 vertical bob of an inverted pendulum, the knees come from two-link inverse kinematics, the trunk
 leans about the hips, the head pitches about the neck and the arms swing against the legs.
+The body's proportions (shoulder width and drop, hip width, leg and arm lengths, height) are
+parameters too, so a population of walkers differs in build and shoulder posture, not only in
+motion: without that, the neck-shoulder angles (features 2-4) would be the same for every walker
+and a classifier trained on such walkers could not scale them.
 """
 
 from __future__ import annotations
@@ -28,9 +32,6 @@ _THIGH: Final = 0.245
 _SHANK: Final = 0.246
 _TRUNK: Final = 0.260  # root to the base of the neck (shoulder level)
 _HEAD: Final = 0.110  # base of the neck to the head joint
-_HALF_SHOULDERS: Final = 0.129
-_SHOULDER_DROP: Final = 0.020  # shoulders sit slightly below the neck base
-_HALF_HIPS: Final = 0.052
 _UPPER_ARM: Final = 0.186
 _FOREARM: Final = 0.146
 _FOOT_CLEARANCE: Final = 0.055  # ankle rise during swing
@@ -66,7 +67,22 @@ class WalkerParams:
     heading_deg : float
         Direction of travel, about the vertical: 0 walks along +z, 90 along +x.
     body_height : float
-        Standing height, m (1.0-2.2); all segment lengths scale with it.
+        Standing height with standard legs, m (1.0-2.2); all segment lengths scale with it.
+    shoulder_width : float
+        Distance between the shoulder joints as a share of ``body_height`` (0.15-0.35; Winter's
+        0.258 by default).
+    shoulder_drop : float
+        How far the shoulder joints sit below the base of the neck, along the trunk, as a share
+        of ``body_height`` (-0.03-0.12): small or negative = raised (shrugged, squared)
+        shoulders, large = dropped (slumped) ones. With half width w and drop d the angle at the
+        neck between the shoulders (feature 2) is ``180 - 2 atan(d / w)`` degrees and each
+        shoulder's angle (features 3, 4) is ``atan(d / w)``.
+    hip_width : float
+        Distance between the hip joints as a share of ``body_height`` (0.06-0.18).
+    leg_length_scale : float
+        Factor on the thigh and shank lengths (0.8-1.2); the hips rise or sink with it.
+    arm_length_scale : float
+        Factor on the upper-arm and forearm lengths (0.8-1.2).
     """
 
     speed: float = 1.3
@@ -81,6 +97,11 @@ class WalkerParams:
     noise_sd: float = 0.0
     heading_deg: float = 0.0
     body_height: float = 1.75
+    shoulder_width: float = 0.258
+    shoulder_drop: float = 0.020
+    hip_width: float = 0.104
+    leg_length_scale: float = 1.0
+    arm_length_scale: float = 1.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -112,6 +133,11 @@ _RANGES: Final[dict[str, tuple[float, float]]] = {
     "noise_sd": (0.0, 0.05),
     "heading_deg": (-360.0, 360.0),
     "body_height": (1.0, 2.2),
+    "shoulder_width": (0.15, 0.35),
+    "shoulder_drop": (-0.03, 0.12),
+    "hip_width": (0.06, 0.18),
+    "leg_length_scale": (0.8, 1.2),
+    "arm_length_scale": (0.8, 1.2),
 }
 
 
@@ -209,7 +235,9 @@ def synthesize_walk(
     h = params.body_height
     t = np.arange(n_frames) / float(fps)
     cycle = params.cycle_time
-    thigh, shank = _THIGH * h, _SHANK * h
+    legs = params.leg_length_scale
+    thigh, shank = _THIGH * h * legs, _SHANK * h * legs
+    half_hips = params.hip_width * h / 2.0
     ankle_rest = _ANKLE_HEIGHT * h
     half_width = params.stance_width / 2.0
 
@@ -217,7 +245,7 @@ def synthesize_walk(
     # mid-stance) on top of the highest base height at which the legs reach the feet at every
     # moment of the cycle (searched on a fine grid of one cycle, so the motion stays smooth).
     reach = 0.985 * (thigh + shank)
-    lateral = max(half_width - _HALF_HIPS * h, 0.0)
+    lateral = max(half_width - half_hips, 0.0)
     bob = 0.025 * h
     double_support = (params.duty_factor - 0.5) / 2.0
 
@@ -233,7 +261,9 @@ def synthesize_walk(
         return limit
 
     grid = np.linspace(0.0, cycle, 720, endpoint=False)
-    base = min(_HIP_HEIGHT * h - bob, float(np.min(reachable(grid) - bob_at(grid))))
+    # Standard legs stand at Winter's hip height; longer or shorter ones raise or lower it.
+    hip_rest = (_HIP_HEIGHT + (_THIGH + _SHANK) * (legs - 1.0)) * h
+    base = min(hip_rest - bob, float(np.min(reachable(grid) - bob_at(grid))))
     pelvis_fwd = params.speed * t
     # The minimum only binds between grid points, by far less than a millimetre.
     hip_height = np.minimum(base + bob_at(t), reachable(t))
@@ -247,7 +277,7 @@ def synthesize_walk(
     for name, side in (("left", 1.0), ("right", -1.0)):
         local[:, j[f"{name}_hip"], 0] = pelvis_fwd
         local[:, j[f"{name}_hip"], 1] = hip_height
-        local[:, j[f"{name}_hip"], 2] = side * _HALF_HIPS * h
+        local[:, j[f"{name}_hip"], 2] = side * half_hips
     local[:, j["left_foot"]] = np.stack(
         (left_fwd, ankle_rest + left_lift, np.full(n_frames, half_width)), axis=-1
     )
@@ -275,13 +305,16 @@ def synthesize_walk(
     abduction = math.radians(params.arm_abduction_deg)
     elbow = math.radians(params.elbow_flexion_deg)
     arm_phase = 2.0 * np.pi * (t / cycle - params.duty_factor / 2.0)
+    upper_arm = _UPPER_ARM * h * params.arm_length_scale
+    forearm = _FOREARM * h * params.arm_length_scale
+    half_shoulders = params.shoulder_width * h / 2.0
     for name, side, sign in (("left", 1.0, 1.0), ("right", -1.0, -1.0)):
-        shoulder = neck + np.array([0.0, 0.0, side * _HALF_SHOULDERS * h]) - trunk * (
-            _SHOULDER_DROP * h
+        shoulder = (
+            neck + np.array([0.0, 0.0, side * half_shoulders]) - trunk * (params.shoulder_drop * h)
         )
         flexion = sign * swing * np.sin(arm_phase)
-        elbow_pos = shoulder + _arm_direction(flexion, abduction, side) * (_UPPER_ARM * h)
-        hand = elbow_pos + _arm_direction(flexion + elbow, abduction, side) * (_FOREARM * h)
+        elbow_pos = shoulder + _arm_direction(flexion, abduction, side) * upper_arm
+        hand = elbow_pos + _arm_direction(flexion + elbow, abduction, side) * forearm
         local[:, j[f"{name}_shoulder"]] = shoulder
         local[:, j[f"{name}_elbow"]] = elbow_pos
         local[:, j[f"{name}_hand"]] = hand
@@ -309,8 +342,16 @@ def random_walker_params(rng: np.random.Generator) -> WalkerParams:
 
     A latent "dominance-like" value u ~ U(-1, 1) moves the posture together, as the perception
     literature describes dominant walks: erect trunk and head up, open arms, wide swing, fast and
-    long strides for u near 1; slouched, head down, closed, slow and short for u near -1. Each
-    parameter also gets independent jitter, so the walkers are not a one-parameter family.
+    long strides, squared shoulders held up (``shoulder_drop`` small) for u near 1; slouched,
+    head down, closed, slow and short, shoulders slumped for u near -1. Each parameter also gets
+    independent jitter, so the walkers are not a one-parameter family. The build varies
+    independently of u around Winter's proportions: shoulder width 0.258 h (sd 0.012 h), hip
+    width 0.104 h (sd 0.008 h), leg and arm lengths (sd 4 %), height 1.72 m (sd 8 cm). Each
+    walker also gets a little capture noise, ``noise_sd ~ U(0.2, 1.2)`` mm, as motion capture
+    has; it is what makes the jerk features of different walkers comparable to recorded ones.
+
+    The shoulder drop d ~ 0.042 h - 0.012 h u (+ jitter sd 0.01 h) spans neck-shoulder angles
+    of about 130-170 degrees, the range measured on recorded walks (129-153 in the shared data).
 
     Parameters
     ----------
@@ -323,7 +364,7 @@ def random_walker_params(rng: np.random.Generator) -> WalkerParams:
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"rng is {type(rng).__name__}; expected a numpy.random.Generator")
     u = float(rng.uniform(-1.0, 1.0))
-    jitter = rng.normal(0.0, 1.0, size=9)
+    jitter = rng.normal(0.0, 1.0, size=14)
     speed = float(np.clip(1.25 + 0.3 * u + 0.1 * jitter[0], 0.6, 2.0))
     cycle = float(np.clip(1.08 - 0.1 * u + 0.05 * jitter[1], 0.85, 1.5))
     return WalkerParams(
@@ -335,6 +376,12 @@ def random_walker_params(rng: np.random.Generator) -> WalkerParams:
         arm_abduction_deg=float(np.clip(9.0 + 7.0 * u + 3.0 * jitter[5], 0.0, 30.0)),
         stance_width=float(np.clip(0.17 + 0.04 * u + 0.02 * jitter[6], 0.05, 0.35)),
         elbow_flexion_deg=float(np.clip(18.0 + 6.0 * jitter[7], 0.0, 60.0)),
+        noise_sd=float(rng.uniform(0.0002, 0.0012)),
         heading_deg=float(rng.uniform(-180.0, 180.0)),
         body_height=float(np.clip(1.72 + 0.08 * jitter[8], 1.5, 1.95)),
+        shoulder_width=float(np.clip(0.258 + 0.012 * jitter[9], 0.21, 0.31)),
+        shoulder_drop=float(np.clip(0.042 - 0.012 * u + 0.01 * jitter[10], 0.005, 0.09)),
+        hip_width=float(np.clip(0.104 + 0.008 * jitter[11], 0.08, 0.13)),
+        leg_length_scale=float(np.clip(1.0 + 0.04 * jitter[12], 0.9, 1.1)),
+        arm_length_scale=float(np.clip(1.0 + 0.04 * jitter[13], 0.9, 1.1)),
     )

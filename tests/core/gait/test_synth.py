@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from service.core.gait import (
     JOINT_INDEX,
     WalkerParams,
     compute_features,
+    compute_features_many,
     detect_foot_strikes,
     feature_dict,
     random_walker_params,
@@ -176,6 +178,11 @@ def test_the_feet_strike_once_per_cycle() -> None:
         ("noise_sd", -1.0),
         ("body_height", float("nan")),
         ("arm_swing_deg", True),
+        ("shoulder_width", 0.5),
+        ("shoulder_drop", -0.2),
+        ("hip_width", 0.0),
+        ("leg_length_scale", 1.5),
+        ("arm_length_scale", 0.5),
     ],
 )
 def test_invalid_parameters_are_named(field: str, value: float) -> None:
@@ -204,6 +211,81 @@ def test_random_walkers_are_varied_plausible_and_reproducible() -> None:
     matrix = np.array([compute_features(synthesize_walk(p, n_frames=90)) for p in first[:20]])
     assert np.isfinite(matrix).all()
     assert (matrix.std(axis=0)[: FEATURE_NAMES.index("stride_length")] > 0).all()
+
+
+def test_every_feature_varies_materially_across_random_walkers() -> None:
+    # A feature that barely varies among training walkers is divided by that tiny range in the
+    # classifier's min-max scaling (QA item 1: the shoulder angles varied by 1e-13 degrees).
+    rng = np.random.default_rng(123)
+    walkers = [random_walker_params(rng) for _ in range(50)]
+    matrix = compute_features_many(
+        [synthesize_walk(p, n_frames=150, seed=i) for i, p in enumerate(walkers)]
+    )
+    relative_range = np.ptp(matrix, axis=0) / np.abs(matrix).mean(axis=0)
+    too_narrow = {
+        name: round(float(r), 4)
+        for name, r in zip(FEATURE_NAMES, relative_range, strict=True)
+        if not r >= 0.1
+    }
+    assert too_narrow == {}
+    shoulders = matrix[:, FEATURE_NAMES.index("angle_neck_shoulders")]
+    # Recorded walks in the shared data measure 129-153 degrees; the walkers cover that span.
+    assert shoulders.min() < 135.0 and shoulders.max() > 155.0
+
+
+def test_builds_vary_and_shoulders_follow_the_dominance_like_latent() -> None:
+    walkers = [random_walker_params(np.random.default_rng(s)) for s in range(200)]
+    for name, low, high in (
+        ("shoulder_width", 0.21, 0.31),
+        ("shoulder_drop", 0.005, 0.09),
+        ("hip_width", 0.08, 0.13),
+        ("leg_length_scale", 0.9, 1.1),
+        ("arm_length_scale", 0.9, 1.1),
+        ("body_height", 1.5, 1.95),
+        ("noise_sd", 0.0002, 0.0012),
+    ):
+        values = np.array([getattr(p, name) for p in walkers])
+        assert low <= values.min() and values.max() <= high, name
+        assert values.std() > 0.1 * (high - low) / 4, name
+    drops = np.array([p.shoulder_drop for p in walkers])
+    leans = np.array([p.trunk_lean_deg for p in walkers])
+    # Slouched walkers (low latent) also let the shoulders drop.
+    assert np.corrcoef(drops, leans)[0, 1] > 0.3
+
+
+@pytest.mark.parametrize(
+    ("width", "drop"), [(0.258, 0.02), (0.22, 0.06), (0.3, 0.0), (0.25, -0.02)]
+)
+def test_shoulder_geometry_gives_the_neck_shoulder_angles(width: float, drop: float) -> None:
+    f = features(shoulder_width=width, shoulder_drop=drop)
+    # Hand-derived: the shoulders are w = width/2 to each side of the neck and d below it
+    # along the trunk, so the triangle (left, neck, right) is isosceles.
+    # A shrug (negative drop) mirrors the triangle above the neck: the same angles.
+    half = math.degrees(math.atan2(abs(drop), width / 2.0))
+    assert f["angle_neck_shoulders"] == pytest.approx(180.0 - 2.0 * half, abs=1e-9)
+    assert f["angle_rshoulder_neck_lshoulder"] == pytest.approx(half, abs=1e-9)
+    assert f["angle_lshoulder_neck_rshoulder"] == pytest.approx(half, abs=1e-9)
+
+
+def test_hip_width_and_limb_lengths_set_the_segments() -> None:
+    params = WalkerParams(hip_width=0.14, leg_length_scale=1.1, arm_length_scale=0.9)
+    frames = synthesize_walk(params, n_frames=120).frames
+    h = params.body_height
+    np.testing.assert_allclose(segment_lengths(frames, "left_hip", "right_hip"), 0.14 * h)
+    np.testing.assert_allclose(segment_lengths(frames, "left_hip", "left_knee"), 0.245 * 1.1 * h)
+    np.testing.assert_allclose(segment_lengths(frames, "right_knee", "right_foot"), 0.246 * 1.1 * h)
+    np.testing.assert_allclose(
+        segment_lengths(frames, "left_shoulder", "left_elbow"), 0.186 * 0.9 * h
+    )
+    np.testing.assert_allclose(
+        segment_lengths(frames, "right_elbow", "right_hand"), 0.146 * 0.9 * h
+    )
+    standard = synthesize_walk(WalkerParams(), n_frames=120).frames
+    # Longer legs carry the hips higher by about the added leg length (a little more: the
+    # standard legs' reach also lowers the hips of this long stride).
+    rise = frames[:, J["root"], 1].mean() - standard[:, J["root"], 1].mean()
+    added = 0.1 * (0.245 + 0.246) * h
+    assert 0.9 * added < rise < 1.3 * added
 
 
 def test_random_walker_needs_a_generator() -> None:
