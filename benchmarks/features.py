@@ -13,8 +13,10 @@ do: the three successive finite differences (np.diff three times) of the same fr
 one gait at a time (the strict floor, used for the goal); for comparison also on the stacked
 batches the batched features work on. Features and floor are timed alternately, best of
 several rounds, so a busy machine slows both alike. Goal (issue 2): >= 2,000 gaits/s for
-300-frame gaits and features time / floor time <= 5. The last line printed is one JSON object
-of the figures.
+300-frame gaits and features time / floor time <= 5. The per-frame arithmetic is compiled by
+numba on first use (or loaded from its on-disk cache); that one-off cost is timed separately
+(wall clock of the process's first feature vector) and excluded from the rates. The last line
+printed is one JSON object of the figures.
 """
 
 from __future__ import annotations
@@ -164,17 +166,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="fewer gaits and rounds")
     args = parser.parse_args(argv)
     rounds = 3 if args.quick else 9
+    # The first feature vector of the process: numba's import plus compilation or cache load.
+    start = time.perf_counter()
+    compute_features(synthesize_walk(n_frames=300, fps=30.0))
+    first_call_s = time.perf_counter() - start
     n300, n1200 = (128, 32) if args.quick else (512, 128)
     print(
         f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
         f"{os.cpu_count()} logical CPUs (running on one thread), "
         f"load average {os.getloadavg()[0]:.1f}"
     )
+    print(f"first feature vector of the process (compile or cache load): {first_call_s:.2f} s")
     figures: dict[str, object] = {
         "benchmark": "features",
         "load_average_1min": os.getloadavg()[0],
         "python": platform.python_version(),
         "numpy": np.__version__,
+        "first_call_s": first_call_s,
         "synthetic_300": bench_synthetic("300-frame gaits", synthetic(n300, 300, 30.0), rounds),
         "synthetic_1200": bench_synthetic(
             "1,200-frame gaits", synthetic(n1200, 1200, 120.0), rounds

@@ -2,7 +2,11 @@
 
 ``compute_features(gait)`` gives the vector F in the order of ``FEATURE_NAMES``;
 ``compute_features_many(gaits)`` computes many at once, batching gaits of equal length and frame
-rate so the cost per gait is a few vectorised passes over its frames.
+rate. Per batch: the frames rearranged joint- and component-major (``to_components``), the
+per-frame arithmetic of features 1-27 in one compiled pass (``frame_kernels.frame_values``), then
+whole-array numpy for the arctangents, the means over frames and the foot strikes (28-29), so
+numpy's per-call overhead is paid per batch, not per gait. Batched and one-by-one results are
+equal bit for bit.
 """
 
 from __future__ import annotations

@@ -6,6 +6,7 @@ that many gaits cost a handful of numpy calls rather than a Python loop per fram
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Final
 
@@ -226,13 +227,13 @@ def _strikes(
     # Height above the local ground (the foot's lowest point within +-GROUND_WINDOW_S), so a
     # capture whose floor level drifts, or a walk up a slope, keeps every stance near 0; the
     # band is a share of the 95th percentile (nearest rank) of that height.
-    ground_half = max(1, int(np.ceil(GROUND_WINDOW_S * fps)))
-    half_window = max(1, int(np.ceil(LOCAL_MIN_S * fps)))
+    ground_half = max(1, math.ceil(GROUND_WINDOW_S * fps))
+    half_window = max(1, math.ceil(LOCAL_MIN_S * fps))
     ground, lowest_near = _sliding_mins(
         height, (min(ground_half, n_frames), min(half_window, n_frames))
     )
     lift = np.subtract(height, ground, out=ground)
-    rank = int(np.ceil(0.95 * (n_frames - 1)))
+    rank = math.ceil(0.95 * (n_frames - 1))
     span = np.partition(lift, rank, axis=-1)[..., rank, None]
     # A foot that never rises by MIN_LIFT leg lengths is not stepping (noise while standing).
     span = np.maximum(span, MIN_LIFT * leg_length[None, :, None])
@@ -250,7 +251,7 @@ def _strikes(
     # Slow: the foot comes to rest within +-SETTLE_S of the candidate (at heel contact the ankle
     # is often still moving while it is already at its lowest): the sliding minimum of the
     # speed, clipped at the clip's ends (the "nearest" edge rule of a filter).
-    reach = max(1, int(np.ceil(SETTLE_S * fps)))
+    reach = max(1, math.ceil(SETTLE_S * fps))
     slowest = _sliding_mins(speed, (reach,))[0].reshape(-1)[at]
     slow = slowest <= SLOW_FRACTION * mean_speed.reshape(-1)[row]
     at, row = at[slow], row[slow]

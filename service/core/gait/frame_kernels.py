@@ -211,7 +211,11 @@ def frame_values(
     if _compiled is None:
         import numba
 
-        _compiled = numba.njit(cache=True, nogil=True)(_frame_values_py)
+        try:
+            # Cached next to this file (or in the user's cache) so later processes load it.
+            _compiled = numba.njit(cache=True, nogil=True)(_frame_values_py)
+        except RuntimeError:  # no writable cache location: compile in every process instead
+            _compiled = numba.njit(nogil=True)(_frame_values_py)
     n_gaits, n_frames = q.shape[2:]
     values = np.empty((N_VALUE_ROWS, n_gaits, n_frames))
     moving = len(_MOVING)
