@@ -221,6 +221,10 @@ def _synthetic() -> list[Gait]:
         gaits.append(synthesize_walk(params, n_frames=n_frames, fps=fps, seed=i))
     standing = np.repeat(gaits[0].frames[:1], 90, axis=0)
     gaits.append(Gait(frames=standing, fps=30.0))
+    # Hips coinciding in plan view for a stretch: the heading falls back to the shoulders.
+    hips = gaits[0].frames.copy()
+    hips[100:150, J["right_hip"], 0::2] = hips[100:150, J["left_hip"], 0::2]
+    gaits.append(Gait(frames=hips, fps=30.0))
     gaits.append(walker_gait(6.0, start=0.8))
     gaits.append(walker_gait(6.0, start=0.8, floor_rise_per_s=0.04))
     return gaits

@@ -1,0 +1,84 @@
+"""The compiled per-frame pass equals the numpy expressions it restates, bit for bit.
+
+``frame_kernels`` promises numpy's operation order and no fused multiply-add, so each row must be
+*identical* (assert_array_equal, not allclose) to the plain whole-array numpy formula.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from service.core.gait import JOINT_INDEX
+from service.core.gait.footstrikes import heading_xz
+from service.core.gait.frame_kernels import N_VALUE_ROWS, VALUE_ROWS, frame_values
+
+J = JOINT_INDEX
+MOVING = ("right_hand", "left_hand", "head", "right_foot", "left_foot")
+
+
+def cross_norm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    cx = a[1] * b[2] - a[2] * b[1]
+    cy = a[2] * b[0] - a[0] * b[2]
+    cz = a[0] * b[1] - a[1] * b[0]
+    return np.sqrt(cx * cx + cy * cy + cz * cz)
+
+
+def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@pytest.mark.parametrize(("n_gaits", "n_frames"), [(1, 2), (1, 3), (3, 4), (2, 57), (5, 300)])
+def test_every_row_equals_its_numpy_formula(n_gaits: int, n_frames: int) -> None:
+    rng = np.random.default_rng(n_gaits * 1000 + n_frames)
+    # Metres-scale positions with uneven magnitudes, so any reordering would show in the bits.
+    q = rng.normal(size=(16, 3, n_gaits, n_frames)) * rng.uniform(0.01, 2.0, size=(16, 3, 1, 1))
+    fx, fz = heading_xz(q)
+    values, speed, accel, jerk = frame_values(q, fx, fz)
+    assert values.shape == (N_VALUE_ROWS, n_gaits, n_frames)
+
+    x, y, z = q[:, 0], q[:, 1], q[:, 2]
+    along = x * fx + z * fz
+    side = z * fx - x * fz
+    ext = [a.max(axis=0) - a.min(axis=0) for a in (along, y, side)]
+    expected = {"volume": ext[0] * ext[1] * ext[2]}
+    p = {name: q[J[name]] for name in J}
+    u, w = p["left_shoulder"] - p["neck"], p["right_shoulder"] - p["neck"]
+    e = u - w
+    head, back = p["head"] - p["neck"], p["neck"] - p["spine"]
+    expected |= {
+        "sin_shoulders": cross_norm(u, w),
+        "area_hands_neck": cross_norm(p["right_hand"] - p["left_hand"], p["neck"] - p["left_hand"]),
+        "area_feet_root": cross_norm(p["right_foot"] - p["left_foot"], p["root"] - p["left_foot"]),
+        "sin_head_back": cross_norm(head, back),
+        "back_horizontal": np.sqrt(back[0] * back[0] + back[2] * back[2]),
+        "cos_neck": dot(u, w),
+        "cos_rshoulder": -dot(w, e),
+        "cos_lshoulder": dot(u, e),
+        "cos_head_back": -dot(head, back),
+        "back_vertical": back[1],
+        "dist_rhand": np.sqrt(dot(p["right_hand"] - p["root"], p["right_hand"] - p["root"])),
+        "dist_lhand": np.sqrt(dot(p["left_hand"] - p["root"], p["left_hand"] - p["root"])),
+        "dist_rfoot": np.sqrt(dot(p["right_foot"] - p["root"], p["right_foot"] - p["root"])),
+        "dist_lfoot": np.sqrt(dot(p["left_foot"] - p["root"], p["left_foot"] - p["root"])),
+    }
+    assert set(expected) == set(VALUE_ROWS)
+    for name, row in VALUE_ROWS.items():
+        np.testing.assert_array_equal(values[row], expected[name], err_msg=name)
+
+    diff = np.stack([q[J[name]] for name in MOVING])
+    for magnitude in (speed, accel, jerk):
+        diff = np.diff(diff, axis=-1)
+        expected_magnitude = np.sqrt(
+            diff[:, 0] * diff[:, 0] + diff[:, 1] * diff[:, 1] + diff[:, 2] * diff[:, 2]
+        )
+        assert magnitude.shape == expected_magnitude.shape
+        np.testing.assert_array_equal(magnitude, expected_magnitude)
+
+
+def test_two_frames_have_no_acceleration_or_jerk_samples() -> None:
+    q = np.random.default_rng(1).normal(size=(16, 3, 2, 2))
+    _, speed, accel, jerk = frame_values(q, *heading_xz(q))
+    assert speed.shape == (5, 2, 1)
+    assert accel.shape == (5, 2, 0)
+    assert jerk.shape == (5, 2, 0)
