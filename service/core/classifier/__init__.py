@@ -9,8 +9,10 @@ from service.core.classifier.cross_dataset import (
     paper_layout,
 )
 from service.core.classifier.estimator import DominanceClassifier, DominanceRegressor
+from service.core.classifier.extrapolation import EXTRAPOLATION_LIMIT, range_warnings
 from service.core.classifier.labels import LEVEL3_OF_LEVEL5, LEVELS3, LEVELS5, to_level3
 from service.core.classifier.protocol import CVPlan, CVResult, plan_splits, repeated_cv
+from service.core.classifier.scaling import NEGLIGIBLE_RANGE, fit_minmax, negligible_range
 from service.core.classifier.serialization import (
     LoadedModel,
     ModelFormatError,
@@ -22,9 +24,11 @@ from service.core.classifier.serialization import (
 from service.core.classifier.tuning import NestedCVResult, nested_cv, select_svm
 
 __all__ = [
+    "EXTRAPOLATION_LIMIT",
     "LEVEL3_OF_LEVEL5",
     "LEVELS3",
     "LEVELS5",
+    "NEGLIGIBLE_RANGE",
     "CVPlan",
     "CVResult",
     "CrossDatasetRow",
@@ -38,10 +42,13 @@ __all__ = [
     "NestedCVResult",
     "TableLayout",
     "cross_dataset_table",
+    "fit_minmax",
     "from_bytes",
+    "negligible_range",
     "nested_cv",
     "paper_layout",
     "plan_splits",
+    "range_warnings",
     "read_header",
     "repeated_cv",
     "select_svm",

@@ -10,12 +10,12 @@ from scipy.optimize import minimize_scalar
 from scipy.special import log_softmax, softmax
 from sklearn.base import BaseEstimator, ClassifierMixin, RegressorMixin
 from sklearn.model_selection import StratifiedKFold
-from sklearn.preprocessing import MinMaxScaler
 from sklearn.svm import SVC, SVR
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from service.core.classifier.labels import LEVELS3, LEVELS5
+from service.core.classifier.scaling import fit_minmax, scaled_extent
 
 __all__ = ["LEVEL_CENTRES3", "LEVEL_CENTRES5", "DominanceClassifier", "DominanceRegressor"]
 
@@ -29,10 +29,6 @@ LEVEL_CENTRES3: dict[str, float] = {"S": -0.75, "N": 0.0, "D": 0.75}
 # drive the maximum-likelihood temperature to zero and make every answer certain).
 _MIN_TEMPERATURE = 0.1
 _MAX_TEMPERATURE = 100.0
-
-
-def _scaler() -> MinMaxScaler:
-    return MinMaxScaler(feature_range=(-1, 1))
 
 
 def _ovr_scores(decision: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -61,7 +57,8 @@ class DominanceClassifier(ClassifierMixin, BaseEstimator):
     Attributes
     ----------
     scaler_ : MinMaxScaler
-        Fitted on the training data only, ``feature_range=(-1, 1)``.
+        Fitted on the training data only, ``feature_range=(-1, 1)``, near-constant features
+        made constant (``scaling.fit_minmax``; see Notes).
     svc_ : SVC
         ``SVC(kernel="rbf", decision_function_shape="ovr", C=C, gamma=gamma)`` on scaled data.
     classes_ : ndarray
@@ -75,7 +72,30 @@ class DominanceClassifier(ClassifierMixin, BaseEstimator):
     Notes
     -----
     Paper, sections 4.2 and 6; METHOD.md section 4. ``predict`` is exactly the paper's
-    ``SVC.predict`` (libsvm's one-versus-one vote) on min-max-scaled features.
+    ``SVC.predict`` (libsvm's one-versus-one vote) on min-max-scaled features,
+    x' = 2 (x - min) / (max - min) - 1 with the training set's min and max.
+
+    Near-constant features (an addition): a feature whose training range is at most
+    1e-9 * max(1, max |x|) is scaled as ``MinMaxScaler`` scales an exactly constant one (range
+    taken as 1), so floating-point noise in a feature that does not really vary can never
+    become a scale of 1e13 (QA item 1). On data without such features the scaling, and hence
+    every prediction, is bit-identical to ``make_pipeline(MinMaxScaler((-1, 1)), SVC())``; the
+    protocol's own scaling (``libsvm_folds.minmax_scale_pair``) applies the same rule.
+
+    Inputs outside the training range (paper mode, no clipping): x' is then beyond [-1, 1] and
+    the RBF kernel exp(-gamma |x' - s|^2) decays towards 0 for every support vector s, so the
+    decision values shrink to the intercepts and the answer says little about the gait. Nothing
+    is clipped; ``extrapolation(X)`` gives |x'| per gait and feature so a caller can report it
+    (``extrapolation.range_warnings`` words it).
+
+    Five and three levels: the paper evaluates a five-level and a three-level classifier, each
+    an SVM trained on its own labels (the three-level labels merge HS+S and D+HD). Served side
+    by side, their answers can disagree (say level "S" from the five-level SVM and level3 "N"
+    from the three-level one): the three-level SVM is not derived from the five-level one.
+    Neither is the summed five-level probability p(HS)+p(S) vs p(N) vs p(D)+p(HD): its argmax
+    can disagree with the five-level argmax too (p = 0.3, 0.3, 0.4, 0, 0 gives level N but
+    merged S), so deriving it would not remove disagreement, and it would replace the paper's
+    three-level classifier, whose accuracy the paper reports, by another one.
 
     Probabilities (an addition): p = softmax(f(x) / T), with f the SVC's one-versus-rest
     decision function (for two classes, the columns -d/2 and d/2 of the signed distance d, so
@@ -155,7 +175,7 @@ class DominanceClassifier(ClassifierMixin, BaseEstimator):
                 )
             if not np.isfinite(score_values).all():
                 raise ValueError("scores contains non-finite values; expected finite numbers")
-        self.scaler_ = _scaler().fit(data)
+        self.scaler_ = fit_minmax(data)
         scaled = self.scaler_.transform(data)
         self.svc_ = self._new_svc().fit(scaled, target)
         self.classes_ = self.svc_.classes_
@@ -173,7 +193,7 @@ class DominanceClassifier(ClassifierMixin, BaseEstimator):
         n_classes = self.classes_.size
         out_of_fold = np.empty((X.shape[0], n_classes), dtype=np.float64)
         for train, test in folds.split(X, y):
-            scaler = _scaler().fit(X[train])
+            scaler = fit_minmax(X[train])
             svc = self._new_svc().fit(scaler.transform(X[train]), y[train])
             out_of_fold[test] = _ovr_scores(svc.decision_function(scaler.transform(X[test])))
         truth = np.searchsorted(self.classes_, y)
@@ -194,6 +214,19 @@ class DominanceClassifier(ClassifierMixin, BaseEstimator):
         data = validate_data(self, X, dtype=np.float64, reset=False)
         scaled: NDArray[np.float64] = self.scaler_.transform(data)
         return scaled
+
+    def extrapolation(self, X: ArrayLike) -> NDArray[np.float64]:
+        """|x'| per gait and feature: <= 1 inside the training range, > 1 outside it.
+
+        Returns
+        -------
+        ndarray, shape (n_gaits, n_features)
+            ``|x * scaler_.scale_ + scaler_.min_|``, the scaled value's distance from the middle
+            of the training range in half-ranges (``scaling.scaled_extent``).
+        """
+        check_is_fitted(self)
+        data = validate_data(self, X, dtype=np.float64, reset=False)
+        return scaled_extent(self.scaler_, data)
 
     def predict(self, X: ArrayLike) -> NDArray[Any]:
         """The level of each gait: the SVC's prediction on the min-max-scaled features."""
@@ -275,7 +308,7 @@ class DominanceRegressor(RegressorMixin, BaseEstimator):
         data: NDArray[np.float64]
         target: NDArray[np.float64]
         data, target = validate_data(self, X, y, dtype=np.float64, y_numeric=True)
-        self.scaler_ = _scaler().fit(data)
+        self.scaler_ = fit_minmax(data)
         self.svr_ = SVR(kernel="rbf", C=self.C, gamma=self.gamma, epsilon=self.epsilon).fit(
             self.scaler_.transform(data), target
         )

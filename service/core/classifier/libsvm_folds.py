@@ -29,6 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 from sklearn.svm import _libsvm
 
+from service.core.classifier.scaling import negligible_range
+
 __all__ = [
     "ENGINES",
     "Engine",
@@ -64,11 +66,14 @@ def minmax_scale_pair(
     -----
     x' = x * s + m with s = 2 / (max - min) and m = -1 - min * s, fitted on ``train`` only
     (METHOD.md section 4). A range below ten machine epsilons counts as 1, exactly like
-    scikit-learn's ``_handle_zeros_in_scale``, so the floating-point results are identical.
+    scikit-learn's ``_handle_zeros_in_scale``, so the floating-point results are identical; so
+    does a negligible range (``scaling.negligible_range``: at most 1e-9 * max(1, max |x|)),
+    the rule ``DominanceClassifier`` adds, so that both scale every feature alike.
     """
     data_min = train.min(axis=0)
-    data_range = train.max(axis=0) - data_min
-    data_range[data_range < 10 * np.finfo(np.float64).eps] = 1.0
+    data_max = train.max(axis=0)
+    data_range = data_max - data_min
+    data_range[negligible_range(data_min, data_max)] = 1.0
     scale = 2.0 / data_range
     offset = -1.0 - data_min * scale
     train_scaled = train * scale
