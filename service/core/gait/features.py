@@ -17,7 +17,12 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-from service.core.gait.footstrikes import heading_xz, stride_and_cycle_components, to_components
+from service.core.gait.footstrikes import (
+    fill_components,
+    heading_xz,
+    stride_and_cycle_components,
+    to_components,
+)
 from service.core.gait.frame_kernels import VALUE_ROWS as _ROW
 from service.core.gait.frame_kernels import frame_values
 from service.core.gait.gait import N_JOINTS, Gait
@@ -236,10 +241,10 @@ def compute_features_many(
         size = batch_size if batch_size is not None else max(1, _BATCH_FRAMES // n_frames)
         for start in range(0, len(members), size):
             chunk = members[start : start + size]
-            # Straight into the computing layout: one strided copy per gait, no stacked copy.
+            # Straight into the computing layout, gait by gait: no stacked copy.
             q = np.empty((N_JOINTS, 3, len(chunk), n_frames))
             for k, i in enumerate(chunk):
-                q[:, :, k, :] = items[i].frames.transpose(1, 2, 0)
+                fill_components(q, k, items[i].frames)
             out[chunk] = _features_from_components(q, fps)
     return out
 

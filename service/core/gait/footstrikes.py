@@ -20,6 +20,7 @@ __all__ = [
     "GaitCycleEstimate",
     "detect_foot_strikes",
     "estimate_gait_cycle",
+    "fill_components",
     "heading_xz",
     "sliding_min",
     "stride_and_cycle_batch",
@@ -87,12 +88,31 @@ def to_components(frames: NDArray[np.float64]) -> NDArray[np.float64]:
 
     In this layout every joint coordinate is one contiguous (N, T) block, so per-frame vector
     arithmetic and reductions over joints are plain element-wise passes (several times faster
-    than working on the interleaved xyz triples). A 2-D transpose of the (N T, 48) view is the
-    cheapest way numpy offers to get there.
+    than working on the interleaved xyz triples).
     """
     n_gaits, n_frames = frames.shape[:2]
-    flat = np.ascontiguousarray(frames.reshape(n_gaits * n_frames, -1).T)
-    return flat.reshape(frames.shape[2], frames.shape[3], n_gaits, n_frames)
+    q = np.empty((frames.shape[2], frames.shape[3], n_gaits, n_frames))
+    for k in range(n_gaits):
+        fill_components(q, k, frames[k])
+    return q
+
+
+# Frames are rearranged this many at a time: the block being read (256 x 48 values) stays in the
+# CPU cache while its 48 coordinate rows are gathered, about twice as fast on long clips as one
+# strided copy of the whole clip.
+_COPY_BLOCK: Final = 256
+
+
+def fill_components(q: NDArray[np.float64], k: int, frames: NDArray[np.float64]) -> None:
+    """Write one gait's frames (T, 16, 3) into ``q[:, :, k, :]`` of the (16, 3, N, T) layout."""
+    target = q[:, :, k]
+    n_frames = frames.shape[0]
+    if n_frames <= _COPY_BLOCK:
+        target[...] = frames.transpose(1, 2, 0)
+        return
+    for start in range(0, n_frames, _COPY_BLOCK):
+        stop = start + _COPY_BLOCK
+        target[:, :, start:stop] = frames[start:stop].transpose(1, 2, 0)
 
 
 def heading_xz(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
