@@ -5,6 +5,11 @@ Loads each gait with the gait core (``load_gait``; folders are expanded to their
 work: every file loads and every gait id (the file name without suffix) is new in the study, or
 nothing is added. A missing dataset is created with ``--subset-size`` gaits per participant; a
 missing study is created as a draft (``--open`` opens it).
+
+``--study`` may be left out only when the database already has the ``demo`` study: the gaits
+then go there. Otherwise it is required, so a plain import never creates a draft ``demo`` that
+would stop ``serve`` from seeding the real one. A dataset with fewer gaits than its subset size
+is imported with a warning (each participant rates all of them until more are imported).
 """
 
 from __future__ import annotations
@@ -13,6 +18,8 @@ import argparse
 import sys
 from pathlib import Path
 from typing import Any
+
+from sqlalchemy.orm import Session
 
 from service.config import get_settings
 from service.core.gait.gait import Gait
@@ -29,7 +36,9 @@ from service.studies.setup import (
     set_study_status,
 )
 
-__all__ = ["import_gaits", "parse_units", "register", "run"]
+__all__ = ["DEFAULT_STUDY", "import_gaits", "parse_units", "register", "resolve_study", "run"]
+
+DEFAULT_STUDY = "demo"
 
 
 def parse_units(text: str) -> str | float:
@@ -63,19 +72,23 @@ def import_gaits(
     paths: list[str],
     *,
     dataset: str,
-    study: str = "demo",
+    study: str | None = None,
     skeleton: str = "auto",
     units: str | float = "auto",
     fps: float | None = None,
     subset_size: int = DEFAULT_SUBSET_SIZE,
     open_study: bool = False,
 ) -> tuple[ImportReport, bool]:
-    """Import gait files; returns the report and whether the study was created."""
+    """Import gait files; returns the report and whether the study was created.
+
+    ``study=None`` means the existing ``demo`` study (``resolve_study``).
+    """
     gaits = _load_all(paths, skeleton, units, fps)
     migrate(url)
     engine = make_engine(url)
     try:
         with session_scope(make_sessionmaker(engine)) as session:
+            study = resolve_study(session, study)
             created = get_study(session, study) is None
             if created:
                 create_study(session, slug=study, title=study)
@@ -87,6 +100,18 @@ def import_gaits(
         engine.dispose()
 
 
+def resolve_study(session: Session, study: str | None) -> str:
+    """``study``, or ``demo`` when omitted and the database has it; else a clear refusal."""
+    if study is not None:
+        return study
+    if get_study(session, DEFAULT_STUDY) is None:
+        raise ValueError(
+            f"--study is required: the database has no study {DEFAULT_STUDY!r} to import into "
+            "by default; name the study (a missing one is created as a draft)"
+        )
+    return DEFAULT_STUDY
+
+
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "import",
@@ -96,8 +121,9 @@ def register(subparsers: Any) -> None:
     parser.add_argument("paths", nargs="+", metavar="PATH", help="files or folders")
     parser.add_argument("--dataset", required=True, metavar="NAME",
                         help="dataset (block) to add to; created when missing")
-    parser.add_argument("--study", default="demo", metavar="SLUG",
-                        help="study slug (default demo); created as a draft when missing")
+    parser.add_argument("--study", default=None, metavar="SLUG",
+                        help=f"study slug, created as a draft when missing; may be left out "
+                        f"only when the {DEFAULT_STUDY!r} study exists (then the gaits go there)")
     parser.add_argument("--skeleton", default="auto", metavar="auto|NAME",
                         help="BVH skeleton preset (default auto-detect)")
     parser.add_argument("--units", default="auto", type=parse_units,
@@ -132,4 +158,9 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     print(f"added {len(report.added)} gaits to {report.study}/{report.dataset}: "
           + ", ".join(report.added))
+    if report.short_dataset:
+        # Allowed on purpose: a dataset can grow with later imports.
+        print(f"warning: dataset {report.dataset!r} has {report.n_gaits} gaits but shows "
+              f"{report.subset_size} per participant; each participant rates all "
+              f"{report.n_gaits} until more are imported", file=sys.stderr)
     return 0

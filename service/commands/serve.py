@@ -1,7 +1,8 @@
 """``demeanor serve [--host H] [--port P] [--workers N] [--no-demo]``.
 
 Migrates the database to the newest schema, seeds the ``demo`` study when the database has no
-study yet, prints the participant link, the dashboard and the API docs URLs, then runs uvicorn
+study yet, prints the participant link (only when the ``demo`` study is open; otherwise a line
+saying why there is none and how to open it), the dashboard and the API docs URLs, then runs uvicorn
 with the ``create_app`` factory (``--workers N`` starts N processes; use PostgreSQL for more than
 one, or keep SQLite, which serialises writers across processes too).
 """
@@ -20,7 +21,21 @@ from service.db.migrate import migrate, startup_lock
 from service.db.repositories.study import get_study
 from service.demo import DEMO_SLUG, seed_demo
 
-__all__ = ["demo_exists", "prepare_database", "register", "run", "urls"]
+__all__ = [
+    "demo_exists",
+    "demo_status",
+    "participant_link_line",
+    "prepare_database",
+    "register",
+    "run",
+    "startup_lines",
+    "urls",
+]
+
+_OPEN_HINT = (
+    "open it with `demeanor import PATH... --dataset NAME --study {slug} --open` "
+    "(participants can join only an open study)"
+)
 
 
 def prepare_database(settings: Settings, *, demo: bool = True) -> bool:
@@ -41,13 +56,45 @@ def prepare_database(settings: Settings, *, demo: bool = True) -> bool:
             engine.dispose()
 
 
-def demo_exists(settings: Settings) -> bool:
+def demo_status(settings: Settings) -> str | None:
+    """The ``demo`` study's status ("open", "draft", ...), or None when there is none."""
     engine = make_engine(settings.database_url)
     try:
         with session_scope(make_sessionmaker(engine), write=False) as session:
-            return get_study(session, DEMO_SLUG) is not None
+            study = get_study(session, DEMO_SLUG)
+            return None if study is None else str(study.status)
     finally:
         engine.dispose()
+
+
+def demo_exists(settings: Settings) -> bool:
+    return demo_status(settings) is not None
+
+
+def participant_link_line(status: str | None, link: str) -> str:
+    """The link for an open demo study; otherwise why there is no link and what to do."""
+    if status == "open":
+        return f"participant link:  {link}"
+    hint = _OPEN_HINT.format(slug=DEMO_SLUG)
+    if status is None:
+        return (
+            f"participant link:  none: there is no study {DEMO_SLUG!r} (the demo is seeded only "
+            f"into an empty database); create and {hint}"
+        )
+    return f"participant link:  none: study {DEMO_SLUG!r} is {status}; {hint}"
+
+
+def startup_lines(settings: Settings, host: str, port: int) -> list[str]:
+    """What ``serve`` prints before it starts: database, participant link, dashboard, docs."""
+    where = urls(settings, host, port)
+    # Never print a password that the URL may carry.
+    shown_url = make_url(settings.database_url).render_as_string(hide_password=True)
+    return [
+        f"database:          {shown_url}",
+        participant_link_line(demo_status(settings), where["study"]),
+        f"dashboard:         {where['dashboard']}",
+        f"API docs:          {where['docs']}",
+    ]
 
 
 def urls(settings: Settings, host: str, port: int) -> dict[str, str]:
@@ -91,16 +138,10 @@ def run(args: argparse.Namespace) -> int:
 
     settings = get_settings()
     seeded = prepare_database(settings, demo=not args.no_demo)
-    where = urls(settings, args.host, args.port)
     if seeded:
         print(f"created the demo study {DEMO_SLUG!r} (179 synthetic gaits in 3 datasets)")
-    # Never print a password that the URL may carry.
-    shown_url = make_url(settings.database_url).render_as_string(hide_password=True)
-    print(f"database:          {shown_url}")
-    if demo_exists(settings):
-        print(f"participant link:  {where['study']}")
-    print(f"dashboard:         {where['dashboard']}")
-    print(f"API docs:          {where['docs']}")
+    for line in startup_lines(settings, args.host, args.port):
+        print(line)
     sys.stdout.flush()
     uvicorn.run(
         "service.web.app:create_app",

@@ -4,8 +4,11 @@ Rules (issue 3):
 
 * One worker (platform + worker id) takes a study once. A return while in progress resumes the
   same trials with a new token (only token hashes are stored, so an old token cannot be handed
-  out again; old tokens keep working). A return after completion is a 409. A session abandoned
-  by inactivity that returns is re-activated with its same trials and its gaits re-counted.
+  out again). The newest ``MAX_LIVE_TOKENS`` tokens keep working (other tabs or devices of the
+  same worker); older ones are revoked, so tokens do not pile up. A page holding a revoked
+  token gets 404 "unknown session token" and signs the same worker up again (study.js does).
+  A return after completion is a 409. A session abandoned by inactivity that returns is
+  re-activated with its same trials and its gaits re-counted.
 * An MTurk preview (``assignmentId=ASSIGNMENT_ID_NOT_AVAILABLE``) allocates nothing.
 * Only an open study takes new participants; a paused one still lets sessions in progress
   resume, answer and complete; a closed or draft one refuses everything.
@@ -44,6 +47,7 @@ from service.errors import BadRequest, Conflict, NotFound, Unprocessable
 from service.studies.tokens import hash_token, new_token
 
 __all__ = [
+    "MAX_LIVE_TOKENS",
     "MTURK_PREVIEW_ASSIGNMENT_ID",
     "PLATFORMS",
     "AnswerIn",
@@ -64,6 +68,11 @@ __all__ = [
 ]
 
 MTURK_PREVIEW_ASSIGNMENT_ID = "ASSIGNMENT_ID_NOT_AVAILABLE"
+# Live tokens per participant: enough for a few tabs or devices at once, bounded so repeated
+# resumes do not grow the table (each resume mints one).
+MAX_LIVE_TOKENS = 3
+# Issued tokens are 43 characters; anything far outside is unknown without a lookup.
+_TOKEN_LENGTHS = range(16, 129)
 PLATFORMS = ("mturk", "prolific", "direct")
 PROLIFIC_COMPLETE_URL = "https://app.prolific.com/submissions/complete"
 
@@ -314,12 +323,15 @@ def _resume(
         _reactivate(session, participant, now)
     token = new_token()
     responses_repo.add_token(session, participant, hash_token(token))
+    responses_repo.revoke_older_tokens(session, participant.id, keep=MAX_LIVE_TOKENS)
     participant.last_active_at = now
     session.flush()
     return _view(session, study, participant, token=token, resumed=True)
 
 
 def _by_token(session: Session, token: str) -> tuple[Participant, Study]:
+    if len(token) not in _TOKEN_LENGTHS:
+        raise NotFound("unknown session token")
     participant = responses_repo.find_participant_by_token_hash(session, hash_token(token))
     if participant is None:
         raise NotFound("unknown session token")

@@ -59,6 +59,14 @@ class ImportReport:
     dataset: str
     dataset_created: bool
     added: list[str] = field(default_factory=list)
+    # After the import: the dataset's gaits and how many each participant is shown.
+    n_gaits: int = 0
+    subset_size: int = 0
+
+    @property
+    def short_dataset(self) -> bool:
+        """Fewer gaits than a participant is meant to rate: each rates all of them for now."""
+        return self.n_gaits < self.subset_size
 
 
 def _check_slug(slug: str) -> None:
@@ -182,7 +190,17 @@ def add_gaits(
             source=str(gait.source)[:500],
             meta={str(k): _json_safe(v) for k, v in gait.metadata.items()},
         )
-    return ImportReport(study=slug, dataset=dataset_name, dataset_created=created, added=ids)
+    session.flush()
+    counts = study_repo.stimulus_counts(session, study.id)
+    n_gaits = sum(1 for dataset_id, _stimulus, _n in counts if dataset_id == dataset.id)
+    return ImportReport(
+        study=slug,
+        dataset=dataset_name,
+        dataset_created=created,
+        added=ids,
+        n_gaits=n_gaits,
+        subset_size=int(dataset.subset_size),
+    )
 
 
 def _json_safe(value: object) -> object:

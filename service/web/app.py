@@ -10,11 +10,13 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from starlette.middleware.gzip import GZipMiddleware
 
 from service.config import Settings, get_settings
 from service.db.engine import make_engine, make_sessionmaker
 from service.jobs.embedded import start_jobs
 from service.web.auth import bootstrap_admin, install_sessions
+from service.web.body_limit import BodyLimitMiddleware
 from service.web.deps import MAX_CONCURRENT_SESSIONS
 from service.web.error_handlers import install_error_handlers
 
@@ -47,24 +49,39 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         summary="Crowdsourced perception studies of gait and a data-driven dominance model.",
         version="0.1.0",
         lifespan=lifespan,
-        max_body_size=settings.max_body_bytes,
+        # /docs is served from vendored files (routes/docs.py); ReDoc exists only on a CDN.
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.settings = settings
     install_error_handlers(app)
     install_sessions(app, settings)
     _include_routers(app, settings)
+    _install_body_limits(app, settings)
+    # Stimulus JSON (up to ~2 MB) shrinks ~4x; answers and acks stay under the minimum.
+    app.add_middleware(GZipMiddleware, minimum_size=1024, compresslevel=6)
     return app
+
+
+def _install_body_limits(app: FastAPI, settings: Settings) -> None:
+    # Answers are tiny: a small limit on the participant API (413 beyond it) keeps the hot path
+    # cheap to abuse; everything else has the app-wide limit. Both answer 413 as JSON.
+    from service.web.routes import participant_api
+
+    app.add_middleware(
+        BodyLimitMiddleware,
+        max_body_size=settings.max_body_bytes,
+        overrides=[(participant_api.router.routes, settings.max_participant_body_bytes)],
+    )
 
 
 def _include_routers(app: FastAPI, settings: Settings) -> None:
     # Imported here so importing service.web.app builds nothing and pulls no route module.
-    from service.web.routes import health, participant_api, stimuli
+    from service.web.routes import docs, health, participant_api, stimuli
 
     app.include_router(health.router)
-    # Answers are tiny: a small limit here (413 beyond it) keeps the hot path cheap to abuse.
-    app.include_router(
-        participant_api.router, max_body_size=settings.max_participant_body_bytes
-    )
+    app.include_router(docs.router)
+    app.include_router(participant_api.router)  # body limit: _install_body_limits
     app.include_router(stimuli.router)
     # ---- ROUTER LIST: one line per router (engineers D, G, H add theirs here) ----
     from service.web.routes import admin  # H: login, landing, exports (guarded inside)

@@ -234,12 +234,15 @@ def test_completed_page_for_direct_participants(
     seeded = make_study()
     response = client.get(f"/s/{seeded.slug}/completed")
     assert response.status_code == 200
-    assert "You have already completed this study" in response.text
+    assert "This study cannot start for you" in response.text
+    assert "Each person takes this study once" in response.text
 
 
-def test_completed_page_tells_completed_from_closed_for_a_known_worker(
+def test_completed_page_tells_only_the_study_state_never_the_worker_state(
     client: Any, make_study: Callable[..., SeededStudy], committed: sessionmaker[Session]
 ) -> None:
+    # Public and without a credential: the page must not tell whether a worker completed
+    # (QA 16); it says whether the study is open, and one neutral text otherwise.
     open_study = make_study()
     with session_scope(committed) as session:
         session.add(
@@ -254,12 +257,12 @@ def test_completed_page_tells_completed_from_closed_for_a_known_worker(
     done = client.get(
         f"/s/{open_study.slug}/completed", params={"platform": "direct", "worker_id": "direct-abc"}
     )
-    assert "You have already completed this study" in done.text
     unknown = client.get(
         f"/s/{open_study.slug}/completed", params={"platform": "direct", "worker_id": "direct-new"}
     )
-    assert unknown.status_code == 409
-    assert "could not start" in unknown.text
+    assert done.status_code == unknown.status_code == 200
+    assert done.text == unknown.text
+    assert "You have already completed this study" not in done.text
     closed = make_study(status="closed")
     refused = client.get(
         f"/s/{closed.slug}/completed", params={"platform": "direct", "worker_id": "direct-new"}

@@ -181,8 +181,8 @@ class Participant(Base):
 class SessionToken(Base):
     """A bearer token of a participant's session, kept only as its SHA-256 hex digest.
 
-    A worker who signs up again while in progress gets a new token; earlier ones keep working
-    (another tab or device of the same worker), so a resume never strands a page.
+    A worker who signs up again while in progress gets a new token; the newest few keep working
+    (other tabs or devices of the same worker), older ones are revoked (service.studies.sessions).
     """
 
     __tablename__ = "session_token"

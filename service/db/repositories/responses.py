@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import delete, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -19,6 +19,7 @@ __all__ = [
     "get_trial",
     "insert_answer",
     "participant_trials",
+    "revoke_older_tokens",
 ]
 
 
@@ -45,6 +46,26 @@ def find_participant_by_token_hash(session: Session, token_hash: str) -> Partici
 def add_token(session: Session, participant: Participant, token_hash: str) -> None:
     session.add(SessionToken(participant_id=participant.id, token_hash=token_hash))
     session.flush()
+
+
+def revoke_older_tokens(session: Session, participant_id: int, *, keep: int) -> int:
+    """Delete the participant's tokens but the ``keep`` newest; returns how many went."""
+    newest = (
+        select(SessionToken.id)
+        .where(SessionToken.participant_id == participant_id)
+        .order_by(SessionToken.id.desc())
+        .limit(keep)
+    )
+    # Materialised first: MySQL-style "IN (subquery with LIMIT)" is not portable, and the list
+    # is at most ``keep`` ids.
+    kept = list(session.scalars(newest))
+    result = session.execute(
+        delete(SessionToken)
+        .where(SessionToken.participant_id == participant_id, SessionToken.id.not_in(kept))
+        .execution_options(synchronize_session=False)
+    )
+    session.flush()
+    return int(getattr(result, "rowcount", 0) or 0)
 
 
 def add_trials(

@@ -25,6 +25,7 @@ from service.db.repositories.study import get_study, list_datasets
 from service.errors import DemeanorError
 from service.web.deps import DbSession
 from service.web.participant_entry import Entry, parse_entry
+from service.web.schemas.text import MAX_SLUG_LENGTH, control_character_reason
 from service.web.templating import STATIC_DIR, get_templates
 
 __all__ = ["router"]
@@ -105,9 +106,21 @@ def _trials_hint(db: DbSession, study: Study) -> str:
     return str(sizes[0]) if len(sizes) == 1 else f"{sizes[0]} to {sizes[-1]}"
 
 
+def _bad_slug(request: Request, slug: str) -> Response | None:
+    """A 400 page for a slug no study can have (checked before the database sees it)."""
+    reason = control_character_reason(slug)
+    if reason is None and len(slug) > MAX_SLUG_LENGTH:
+        reason = f"is {len(slug)} characters long; at most {MAX_SLUG_LENGTH} are allowed"
+    if reason is None:
+        return None
+    return _message(request, 400, "This study link is not valid", [f"The slug {reason}."])
+
+
 @router.get("/s/{slug}", response_class=HTMLResponse)
 def study_entry(slug: str, request: Request, db: DbSession) -> Response:
     """The study link: MTurk, Prolific or direct entry (INTERFACES.md)."""
+    if (bad := _bad_slug(request, slug)) is not None:
+        return bad
     study = get_study(db, slug)
     if study is None:
         return _message(
@@ -167,39 +180,34 @@ def _already_completed(request: Request, study_title: str) -> Response:
 
 
 @router.get("/s/{slug}/completed", response_class=HTMLResponse)
-def study_already_completed(
-    slug: str,
-    request: Request,
-    db: DbSession,
-    platform: str | None = None,
-    worker_id: str | None = None,
-) -> Response:
+def study_already_completed(slug: str, request: Request, db: DbSession) -> Response:
     """Where the journey goes when the API refuses a sign-up with 409.
 
     The API says 409 both for a worker who already completed and for a study that stopped
-    taking participants; with ``platform`` and ``worker_id`` this page tells which.
+    taking participants. This page is public and takes no credential, so it says only what is
+    true of the study (not open: 403) and otherwise one neutral text for everyone: whether a
+    given worker completed is never revealed here (QA 16). The ``platform`` and ``worker_id``
+    that study.js appends are ignored. A browser that completed the study keeps its completion
+    code in its own storage and shows it on the study link.
     """
+    if (bad := _bad_slug(request, slug)) is not None:
+        return bad
     study = get_study(db, slug)
     if study is None:
         return _message(
             request, 404, "Study not found", [f"There is no study at the address {slug!r}."]
         )
-    if platform is not None and worker_id is not None:
-        participant = find_participant(db, study.id, platform, worker_id)
-        completed = (
-            participant is not None and participant.status == ParticipantStatus.COMPLETED.value
-        )
-        if not completed and study.status != StudyStatus.OPEN.value:
-            return _not_open(request, study.title)
-        if not completed:
-            return _message(
-                request,
-                409,
-                "The study could not start",
-                [
-                    "Please open the study link again. If this keeps happening, contact the "
-                    "researcher."
-                ],
-                study.title,
-            )
-    return _already_completed(request, study.title)
+    if study.status not in (StudyStatus.OPEN.value, StudyStatus.PAUSED.value):
+        return _not_open(request, study.title)
+    return _message(
+        request,
+        200,
+        "This study cannot start for you",
+        [
+            "Each person takes this study once. If you have already completed it, your answers "
+            "are recorded and there is nothing more to do here.",
+            "Otherwise the study may not be taking new participants at the moment: please open "
+            "the study link again later. If this keeps happening, contact the researcher.",
+        ],
+        study.title,
+    )

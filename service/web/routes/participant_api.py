@@ -18,10 +18,16 @@ from service.web.schemas.participant import (
     SessionOut,
     SessionStateOut,
 )
+from service.web.schemas.text import Slug
 
 router = APIRouter(prefix="/api/v1", tags=["participant"])
 
-Token = Annotated[str, Path(min_length=16, max_length=128)]
+# Any text is accepted as a token: one of the wrong length or alphabet is as unknown as any
+# other (404 "unknown session token"), so the answer never depends on what was guessed.
+Token = Annotated[str, Path()]
+# Ids are 32-bit integer columns on both databases: a larger number is a 422, never a 500.
+MAX_ID = 2**31 - 1
+TrialId = Annotated[int, Path(ge=1, le=MAX_ID)]
 
 
 def _session_json(view: sessions.SessionView) -> dict[str, Any]:
@@ -31,7 +37,7 @@ def _session_json(view: sessions.SessionView) -> dict[str, Any]:
 
 
 @router.get("/studies/{slug}", responses={404: {"description": "No such study (or a draft)"}})
-def get_study(slug: str, db: DbSession) -> dict[str, Any]:
+def get_study(slug: Slug, db: DbSession) -> dict[str, Any]:
     """A study's public description: status, texts, items, trials per participant."""
     return sessions.public_study(db, slug)
 
@@ -47,7 +53,7 @@ def get_study(slug: str, db: DbSession) -> dict[str, Any]:
     },
 )
 def create_session(
-    slug: str,
+    slug: Slug,
     body: SessionCreate,
     db: DbSession,
     response: Response,
@@ -78,7 +84,7 @@ def get_session(token: Token, db: DbSession) -> dict[str, Any]:
     },
 )
 def post_response(
-    token: Token, trial_id: int, body: AnswerBody, db: DbSession, response: Response
+    token: Token, trial_id: TrialId, body: AnswerBody, db: DbSession, response: Response
 ) -> dict[str, Any]:
     """Store one trial's answer (idempotent; a conflicting answer is a 409)."""
     outcome = sessions.submit_answer(

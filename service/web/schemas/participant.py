@@ -8,6 +8,8 @@ from urllib.parse import urlsplit
 
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, StrictInt, field_validator
 
+from service.web.schemas.text import PrintableText
+
 __all__ = [
     "AnswerAck",
     "AnswerBody",
@@ -22,7 +24,7 @@ __all__ = [
 # Where MTurk may send a worker back to; anything else would make us an open redirect.
 MTURK_SUBMIT_HOSTS = ("www.mturk.com", "workersandbox.mturk.com")
 
-Id = Annotated[str, Field(min_length=1, max_length=200)]
+Id = Annotated[PrintableText, Field(min_length=1, max_length=200)]
 
 
 class SessionCreate(BaseModel):
@@ -37,7 +39,7 @@ class SessionCreate(BaseModel):
     )
     assignment_id: Id | None = None
     hit_id: Id | None = None
-    turk_submit_to: Annotated[str, Field(max_length=500)] | None = None
+    turk_submit_to: Annotated[PrintableText, Field(max_length=500)] | None = None
     prolific_study_id: Id | None = None
     prolific_session_id: Id | None = None
 
@@ -91,7 +93,7 @@ class AnswerBody(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    ratings: dict[Annotated[str, Field(max_length=64)], StrictInt] = Field(max_length=32)
+    ratings: dict[Annotated[PrintableText, Field(max_length=64)], StrictInt] = Field(max_length=32)
     watched_ms: StrictInt = Field(ge=0, le=86_400_000)
     dropped_frames: StrictInt | None = Field(default=None, ge=0)
     client_shown_at: AwareDatetime | None = None
