@@ -78,8 +78,8 @@ def participant_link_line(status: str | None, link: str) -> str:
     hint = _OPEN_HINT.format(slug=DEMO_SLUG)
     if status is None:
         return (
-            f"participant link:  none: there is no study {DEMO_SLUG!r} (the demo is seeded only "
-            f"into an empty database); create and {hint}"
+            f"participant link:  none: there is no study {DEMO_SLUG!r} (serve seeds it only "
+            f"into an empty database, unless --no-demo); create and {hint}"
         )
     return f"participant link:  none: study {DEMO_SLUG!r} is {status}; {hint}"
 

@@ -379,3 +379,33 @@ def test_tiny_answers_are_not_gzipped(client: Any) -> None:
     response = client.get("/healthz", headers={"Accept-Encoding": "gzip"})
     assert response.status_code == 200
     assert "content-encoding" not in response.headers
+
+
+def test_a_revoked_token_is_404_and_its_queued_answer_goes_in_under_a_new_one(
+    client: Any, slug: str
+) -> None:
+    """study.js's recovery: on 404 naming the token it signs the same worker up again (a
+    resume: same trials, new token) and sends its queued answer under the new token."""
+    from service.studies.sessions import MAX_LIVE_TOKENS
+
+    first = _sign_up(client, slug, "P-TABS").json()
+    for _ in range(MAX_LIVE_TOKENS):  # other tabs resume; the first token is revoked
+        _sign_up(client, slug, "P-TABS")
+    trial = next(t for t in first["trials"] if t["kind"] == "rating")
+    queued = {"ratings": RATINGS, "watched_ms": 1200}
+    url = "/api/v1/sessions/{token}/trials/{trial}/response"
+    refused = client.post(url.format(token=first["token"], trial=trial["id"]), json=queued)
+    assert refused.status_code == 404 and "token" in refused.json()["detail"]
+    again = _sign_up(client, slug, "P-TABS")
+    assert again.status_code == 200 and again.json()["resumed"] is True
+    assert [t["id"] for t in again.json()["trials"]] == [t["id"] for t in first["trials"]]
+    stored = client.post(url.format(token=again.json()["token"], trial=trial["id"]), json=queued)
+    assert stored.status_code == 201, stored.text
+
+
+def test_a_nul_in_other_routes_text_is_a_4xx_not_a_500(client: Any) -> None:
+    """Routes without their own check (here /api/v1/characters's study) are caught by the
+    DataError net on PostgreSQL and find nothing on SQLite: a 4xx either way."""
+    response = client.get("/api/v1/characters", params={"level": "D", "study": "de\x00mo"})
+    assert 400 <= response.status_code < 500, response.text
+    _is_detail_string(response)
