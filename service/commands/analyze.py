@@ -63,16 +63,30 @@ def register(subparsers: Any) -> None:
     parser.set_defaults(func=run)
 
 
-def _study_table(slug: str) -> RatingsTable:
+def _study_table(slug: str) -> tuple[RatingsTable, dict[str, str]]:
+    """The study's ratings, and every gait it shows (id -> dataset), rated or not."""
     # Imported here so that analysing a CSV never needs the database layer.
-    from service.config import get_settings
-    from service.db.engine import make_engine, make_sessionmaker, session_scope
-    from service.db.repositories.exports import iter_response_rows
+    from sqlalchemy import select
 
-    engine = make_engine(get_settings().database_url)
+    from service.config import get_settings
+    from service.db.engine import make_sessionmaker, session_scope
+    from service.db.models.study import Dataset, Stimulus
+    from service.db.repositories.exports import iter_response_rows
+    from service.db.repositories.study import require_study
+    from service.db.schema_check import open_existing_database
+
+    engine = open_existing_database(get_settings().database_url)
     try:
-        with session_scope(make_sessionmaker(engine)) as session:
-            return ratings_from_rows(iter_response_rows(session, slug), source=f"study {slug!r}")
+        with session_scope(make_sessionmaker(engine), write=False) as session:
+            study = require_study(session, slug)
+            stimuli = session.execute(
+                select(Stimulus.gait_id, Dataset.name)
+                .join(Dataset, Dataset.id == Stimulus.dataset_id)
+                .where(Stimulus.study_id == study.id)
+            )
+            expected = {str(gait_id): str(dataset) for gait_id, dataset in stimuli}
+            table = ratings_from_rows(iter_response_rows(session, slug), source=f"study {slug!r}")
+            return table, expected
     finally:
         engine.dispose()
 
@@ -84,11 +98,19 @@ def run(args: argparse.Namespace) -> int:
         rules = ExclusionRules.none()
     else:
         rules = ExclusionRules(min_watched_ms=args.min_watched_ms)
+    expected: dict[str, str] | None = None
     if args.study is not None:
-        table = _study_table(args.study)
+        table, expected = _study_table(args.study)
     else:
         table = read_responses_csv(args.responses)
-    result = analyze(table, splits=args.splits, seed=args.seed, weights=args.weights, rules=rules)
+    result = analyze(
+        table,
+        splits=args.splits,
+        seed=args.seed,
+        weights=args.weights,
+        rules=rules,
+        expected_gaits=expected,
+    )
     for warning in result.warnings:
         print(f"demeanor analyze: warning: {warning}", file=sys.stderr)
     if args.format == "json":

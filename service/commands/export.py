@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -18,13 +19,14 @@ from sqlalchemy.orm import Session
 
 from service.config import get_settings
 from service.csv_safety import write_csv
-from service.db.engine import make_engine, make_sessionmaker, session_scope
+from service.db.engine import make_sessionmaker, session_scope
 from service.db.repositories.exports import (
     PARTICIPANT_COLUMNS,
     RESPONSE_COLUMNS,
     iter_participant_rows,
     iter_response_rows,
 )
+from service.db.schema_check import open_existing_database
 from service.modeling.exports import feature_export, label_export
 
 __all__ = ["EXPORTERS", "Exporter", "export_csv", "register", "run"]
@@ -51,14 +53,22 @@ EXPORTERS: dict[str, Exporter] = {
 
 
 def export_csv(url: str, kind: str, slug: str, out: Any) -> int:
-    """Write export ``kind`` of study ``slug`` as CSV to ``out``; returns the rows written."""
+    """Write export ``kind`` of study ``slug`` as CSV to ``out``; returns the rows written.
+
+    The database must already be migrated (``DatabaseNotReady`` otherwise, before anything is
+    written, so a failed export never leaves a header-only file or output).
+    """
     if kind not in EXPORTERS:
         raise ValueError(f"export kind {kind!r} is unknown; allowed: {sorted(EXPORTERS)}")
-    engine = make_engine(url)
+    engine = open_existing_database(url)
     try:
         with session_scope(make_sessionmaker(engine), write=False) as session:
             columns, rows = EXPORTERS[kind](session, slug)
-            return write_csv(out, columns, rows)
+            # Rows come lazily: take the first before the header, so that an unknown study
+            # fails before anything is written.
+            pending = iter(rows)
+            first = next(pending, None)
+            return write_csv(out, columns, pending if first is None else chain([first], pending))
     finally:
         engine.dispose()
 
@@ -81,8 +91,17 @@ def run(args: argparse.Namespace) -> int:
     if args.output is None:
         count = export_csv(url, args.kind, args.study, sys.stdout)
         sys.stdout.flush()
-    else:
+    elif args.output.exists() and not args.output.is_file():  # a device or pipe: write through
         with args.output.open("w", encoding="utf-8", newline="") as out:
             count = export_csv(url, args.kind, args.study, out)
+    else:
+        # Written beside the target and renamed at the end: a failed export leaves no file.
+        partial = args.output.with_name(f".{args.output.name}.partial")
+        try:
+            with partial.open("w", encoding="utf-8", newline="") as out:
+                count = export_csv(url, args.kind, args.study, out)
+            partial.replace(args.output)
+        finally:
+            partial.unlink(missing_ok=True)
         print(f"wrote {count} {args.kind} rows to {args.output}", file=sys.stderr)
     return 0

@@ -14,7 +14,10 @@ import sys
 from pathlib import Path
 from typing import IO, Any
 
-from service.core.gait.cleanup import CleanupOptions
+import numpy as np
+from numpy.typing import NDArray
+
+from service.core.gait.cleanup import CleanupOptions, leading_calibration_frames
 from service.core.gait.features import FEATURE_NAMES, compute_features_many
 from service.core.gait.gait import Gait
 from service.core.gait.loading import expand_gait_paths, load_gait
@@ -107,6 +110,33 @@ def _load(file: Path, args: argparse.Namespace, cleanup: CleanupOptions | None) 
         raise type(exc)(f"{file}: {message}") from exc
 
 
+def _require_finite(files: list[Path], gaits: list[Gait], matrix: NDArray[np.float64]) -> None:
+    """Raise ValueError naming the first file and feature that is not finite (the /classify
+    check): such coordinates are far beyond a walk in metres."""
+    bad = ~np.isfinite(matrix)
+    if bad.any():
+        row, column = (int(k) for k in np.argwhere(bad)[0])
+        extent = float(np.abs(gaits[row].frames).max())
+        raise ValueError(
+            f"{files[row]}: feature {FEATURE_NAMES[column]} is not finite (coordinates reach "
+            f"{extent:.3g}); expected a walk with joint positions in metres (check --units)"
+        )
+
+
+def _warn_calibration_frames(files: list[Path], gaits: list[Gait], command: str) -> None:
+    """Say which clips begin with calibration frames (a T-pose or a jump of the root), which
+    the paper's features keep unless --drop-tpose is given."""
+    for file, gait in zip(files, gaits, strict=True):
+        n = leading_calibration_frames(gait.frames, gait.fps)
+        if n > 0:
+            print(
+                f"demeanor {command}: warning: {file}: the first {n} frame(s) look like a "
+                "calibration pose (a T-pose or a jump of the root) and distort speed, "
+                "acceleration and jerk; --drop-tpose drops them",
+                file=sys.stderr,
+            )
+
+
 def features_rows(
     paths: list[str], args: argparse.Namespace
 ) -> list[tuple[str, Gait, dict[str, float]]]:
@@ -122,7 +152,12 @@ def features_rows(
             smooth_window_s=args.smooth,
         )
     gaits = [_load(file, args, cleanup) for file in files]
-    matrix = compute_features_many(gaits)
+    # Overflow is reported below, naming the file and feature, not as numpy warnings.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        matrix = compute_features_many(gaits)
+        _require_finite(files, gaits, matrix)
+        if not args.drop_tpose:
+            _warn_calibration_frames(files, gaits, getattr(args, "command", "features"))
     return [
         (str(file), gait, dict(zip(FEATURE_NAMES, row.tolist(), strict=True)))
         for file, gait, row in zip(files, gaits, matrix, strict=True)

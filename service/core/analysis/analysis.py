@@ -33,6 +33,8 @@ __all__ = ["WEIGHT_MODES", "AnalysisError", "AnalysisResult", "GaitLabel", "anal
 
 WEIGHT_MODES = ("pca", "paper")
 WeightMode = Literal["pca", "paper"]
+# How many unrated gaits a warning names before it says "and N more".
+_LISTED_GAITS = 10
 
 
 class AnalysisError(ValueError):
@@ -177,6 +179,28 @@ def _usable_gaits(
     return complete
 
 
+def _unrated_gaits(
+    table: RatingsTable,
+    rated_at_all: NDArray[np.bool_],
+    expected_gaits: Mapping[str, str],
+    warnings: list[str],
+) -> list[str]:
+    """The expected gaits without any rating (sorted), with one warning naming them."""
+    rated = {table.gait_ids[g] for g in np.flatnonzero(rated_at_all).tolist()}
+    unrated = sorted(set(expected_gaits) - rated)
+    if unrated:
+        per_dataset = Counter(str(expected_gaits[g]) for g in unrated)
+        datasets = ", ".join(f"{name!r}: {n}" for name, n in sorted(per_dataset.items()))
+        shown = ", ".join(repr(g) for g in unrated[:_LISTED_GAITS])
+        more = f" and {len(unrated) - _LISTED_GAITS} more" if len(unrated) > _LISTED_GAITS else ""
+        warnings.append(
+            f"{len(unrated)} of the study's {len(expected_gaits)} gaits have no ratings at all "
+            f"(per dataset {datasets}), so they are left out of the analysis: {shown}{more} "
+            "(all listed in excluded_gaits)"
+        )
+    return unrated
+
+
 def analyze(
     table: RatingsTable,
     *,
@@ -185,6 +209,7 @@ def analyze(
     weights: WeightMode = "pca",
     rules: ExclusionRules | None = None,
     clip_ms: Mapping[str, float] | None = None,
+    expected_gaits: Mapping[str, str] | None = None,
 ) -> AnalysisResult:
     """The perception analysis: screening, split-half reliability, correlations, PCA, labels.
 
@@ -202,6 +227,10 @@ def analyze(
         Screening rules; ``ExclusionRules()`` by default, ``ExclusionRules.none()`` to keep all.
     clip_ms : mapping of gait id to clip duration (ms), optional
         Enables the "answered faster than the clip" rule.
+    expected_gaits : mapping of gait id to dataset, optional
+        Every gait the study shows (``demeanor analyze --study`` passes the study's stimuli).
+        Those without a single rating are not in ``table`` at all; with this mapping they are
+        listed in ``excluded_gaits`` and named in a warning instead of vanishing silently.
 
     Returns
     -------
@@ -255,12 +284,15 @@ def analyze(
     if n_usable < 2:
         raise AnalysisError(
             f"{n_usable} gait(s) have ratings for all four items after the exclusions "
-            f"({report.answers_excluded} of {table.n_answers} answers excluded); "
+            f"({report.answers_excluded} of {table.n_answers} item ratings excluded); "
             "the analysis needs at least 2"
         )
     excluded_gaits = tuple(
         table.gait_ids[g] for g in np.flatnonzero(~usable & rated_at_all).tolist()
     )
+    if expected_gaits is not None:
+        unrated = _unrated_gaits(table, rated_at_all, expected_gaits, warnings)
+        excluded_gaits = tuple(sorted({*excluded_gaits, *unrated}))
     if not usable.all():
         in_usable = usable[gait]
         participant, gait, item, rating = (

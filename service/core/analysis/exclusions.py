@@ -79,7 +79,8 @@ class ExclusionRules:
 
 @dataclass(frozen=True)
 class ExclusionReport:
-    """What the screening removed, and why. Each answer is counted once, under its first reason:
+    """What the screening removed, and why. The ``answers_*`` counts are item ratings (one row of
+    the ratings table, four per trial), each counted once, under its first reason:
     attention-check trial, then excluded participant, then too fast."""
 
     rules: ExclusionRules
@@ -107,6 +108,14 @@ class ExclusionReport:
         )
 
     def to_json(self) -> dict[str, Any]:
+        """Counts per reason: ``participants``, and ``ratings`` in item ratings (four per
+        trial); ``answers`` holds the same rating counts under their earlier name."""
+        ratings = {
+            "attention_check_trials": self.answers_attention_check,
+            "of_excluded_participants": self.answers_of_excluded_participants,
+            "too_fast": self.answers_too_fast,
+            "total": self.answers_excluded,
+        }
         return {
             "participants": {
                 "failed_attention_check": self.participants_failed_attention,
@@ -114,12 +123,8 @@ class ExclusionReport:
                 "too_fast": self.participants_too_fast,
                 "total": self.participants_excluded,
             },
-            "answers": {
-                "attention_check_trials": self.answers_attention_check,
-                "of_excluded_participants": self.answers_of_excluded_participants,
-                "too_fast": self.answers_too_fast,
-                "total": self.answers_excluded,
-            },
+            "ratings": ratings,
+            "answers": dict(ratings),
             "rules": asdict(self.rules),
         }
 

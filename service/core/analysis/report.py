@@ -99,20 +99,30 @@ def render_markdown(result: AnalysisResult) -> str:
     )
     report = result.exclusions
     out += ["", "## Exclusions", ""]
+    out.append(
+        "Counts are item ratings: every trial gives four, one per adjective, so a trial "
+        "removed whole counts 4."
+    )
+    out.append("")
     out += _table(
-        ["Reason", "Participants", "Answers"],
+        ["Reason", "Participants", "Item ratings"],
         [
             ["Attention-check trials (never analysed)", "-", str(report.answers_attention_check)],
             ["Failed attention check", str(report.participants_failed_attention), ""],
             ["Straight-lining", str(report.participants_straight_lining), ""],
             ["Too fast (participant)", str(report.participants_too_fast), ""],
-            ["Answers of excluded participants", "", str(report.answers_of_excluded_participants)],
-            ["Too fast (single answers)", "", str(report.answers_too_fast)],
+            ["Ratings of excluded participants", "", str(report.answers_of_excluded_participants)],
+            ["Too fast (single trials)", "", str(report.answers_too_fast)],
             ["Total", str(report.participants_excluded), str(report.answers_excluded)],
         ],
     )
     if result.excluded_gaits:
-        out += ["", "Gaits left out: " + ", ".join(result.excluded_gaits) + "."]
+        out += [
+            "",
+            f"Gaits left out ({len(result.excluded_gaits)}): "
+            + ", ".join(result.excluded_gaits)
+            + ".",
+        ]
     if result.warnings:
         out += ["", "## Warnings", ""]
         out += [f"- {w}" for w in result.warnings]
