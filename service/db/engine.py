@@ -21,7 +21,10 @@ from sqlalchemy.engine import Connection, make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 __all__ = [
+    "POOL_TIMEOUT_S",
     "SQLITE_BUSY_TIMEOUT_MS",
+    "WRITE_LOCK_WAIT_S",
+    "WriteLockTimeout",
     "begin_write",
     "make_engine",
     "make_sessionmaker",
@@ -29,6 +32,17 @@ __all__ = [
 ]
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
+# How long a unit of work of the web process waits for a pooled connection, and then (SQLite)
+# for this process' write lock. Both are the same budget, well below a client's timeout (the
+# crowd and the study page allow 60 s): past it the request is answered 503 with Retry-After
+# (service.web.deps) instead of piling up. SQLite's busy timeout stays longer: it only covers
+# writers of *other* processes (an import running next to the server).
+POOL_TIMEOUT_S = 10.0
+WRITE_LOCK_WAIT_S = POOL_TIMEOUT_S
+
+
+class WriteLockTimeout(RuntimeError):
+    """This process' SQLite write lock stayed taken for ``WRITE_LOCK_WAIT_S`` seconds."""
 # Execution option read by the SQLite "begin" listener: "DEFERRED" (default) or "IMMEDIATE".
 _BEGIN_MODE = "demeanor_sqlite_begin"
 
@@ -65,10 +79,14 @@ def _install_sqlite_hooks(engine: Engine) -> None:
         if mode not in ("DEFERRED", "IMMEDIATE"):
             raise ValueError(f"{_BEGIN_MODE}={mode!r}; allowed: 'DEFERRED' or 'IMMEDIATE'")
         if mode == "IMMEDIATE":
-            # Bounded wait: a unit of work nested inside another in one thread must not hang
-            # forever; past the timeout SQLite's own busy handling takes over.
-            if write_lock.acquire(timeout=SQLITE_BUSY_TIMEOUT_MS / 1000):
-                holders.add(id(connection.connection.dbapi_connection))
+            # Bounded wait: the server is saturated (or a unit of work is nested inside another
+            # in one thread, which would never get the lock); either way give up clearly.
+            if not write_lock.acquire(timeout=WRITE_LOCK_WAIT_S):
+                raise WriteLockTimeout(
+                    f"the SQLite write lock of this process stayed taken for "
+                    f"{WRITE_LOCK_WAIT_S:.0f} s (the server is saturated); try again"
+                )
+            holders.add(id(connection.connection.dbapi_connection))
             try:
                 connection.exec_driver_sql("BEGIN IMMEDIATE")
             except BaseException:

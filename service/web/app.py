@@ -17,7 +17,7 @@ from service.db.engine import make_engine, make_sessionmaker
 from service.jobs.embedded import start_jobs
 from service.web.auth import bootstrap_admin, install_sessions
 from service.web.body_limit import BodyLimitMiddleware
-from service.web.deps import MAX_CONCURRENT_SESSIONS
+from service.web.deps import engine_pool_options
 from service.web.error_handlers import install_error_handlers
 
 __all__ = ["create_app"]
@@ -30,10 +30,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         # Enough connections for every request that may hold a session at once.
-        engine = make_engine(
-            settings.database_url, pool_size=MAX_CONCURRENT_SESSIONS // 2,
-            max_overflow=MAX_CONCURRENT_SESSIONS - MAX_CONCURRENT_SESSIONS // 2,
-        )
+        engine = make_engine(settings.database_url, **engine_pool_options())
         app.state.engine = engine
         app.state.sessionmaker = make_sessionmaker(engine)
         bootstrap_admin(app.state.sessionmaker, settings)

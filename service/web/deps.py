@@ -7,18 +7,55 @@ Use the ``DbSession`` and ``SettingsDep`` aliases in route signatures. ``DbSessi
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
-from typing import Annotated
+from typing import Annotated, Any
 
-from fastapi import Depends, Request
+from fastapi import Depends, HTTPException, Request
+from sqlalchemy.exc import DBAPIError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 from sqlalchemy.orm import Session
 
 from service.config import Settings
-from service.db.engine import begin_write
+from service.db.engine import POOL_TIMEOUT_S, WriteLockTimeout, begin_write
 
-__all__ = ["MAX_CONCURRENT_SESSIONS", "DbSession", "SettingsDep", "get_db", "get_settings_dep"]
+__all__ = [
+    "MAX_CONCURRENT_SESSIONS",
+    "RETRY_AFTER_S",
+    "DbSession",
+    "SettingsDep",
+    "engine_pool_options",
+    "get_db",
+    "get_settings_dep",
+    "is_saturation",
+]
 
+_log = logging.getLogger(__name__)
 _READ_ONLY_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+# Seconds a client should wait before retrying a 503 (the study page and the crowd retry).
+RETRY_AFTER_S = 1
+# PostgreSQL SQLSTATEs that mean "busy, try again": serialization failure, deadlock, too many
+# connections, lock not available.
+_RETRYABLE_PG_CODES = frozenset({"40001", "40P01", "53300", "55P03"})
+_SQLITE_BUSY_TEXTS = ("database is locked", "database is busy")
+
+
+def is_saturation(exc: BaseException) -> bool:
+    """True for the errors that mean the database is busy, not that the request is wrong.
+
+    A pool wait past its timeout, this process' SQLite write lock past its wait, SQLite's
+    "database is locked" (another process held it past the busy timeout), and PostgreSQL's
+    retryable states. Nothing was stored: the unit of work rolls back, so a retry is safe.
+    """
+    if isinstance(exc, PoolTimeout | WriteLockTimeout):
+        return True
+    if isinstance(exc, DBAPIError):
+        code = getattr(exc.orig, "sqlstate", None) or getattr(exc.orig, "pgcode", None)
+        if code in _RETRYABLE_PG_CODES:
+            return True
+        text = str(exc.orig).lower()
+        return any(t in text for t in _SQLITE_BUSY_TEXTS)
+    return False
 
 
 def get_db(request: Request) -> Iterator[Session]:
@@ -33,8 +70,18 @@ def get_db(request: Request) -> Iterator[Session]:
             begin_write(session)
         yield session
         session.commit()
-    except BaseException:
+    except BaseException as exc:
         session.rollback()
+        if is_saturation(exc):
+            _log.warning("503 on %s %s: %s", request.method, request.url.path, exc)
+            raise HTTPException(
+                status_code=503,
+                detail=(
+                    "the server is busy (every database connection or its write lock stayed "
+                    f"taken); nothing was stored, retry in {RETRY_AFTER_S} s"
+                ),
+                headers={"Retry-After": str(RETRY_AFTER_S)},
+            ) from exc
         raise
     finally:
         session.close()
@@ -52,6 +99,20 @@ def get_settings_dep(request: Request) -> Settings:
 # and its commit, and threads blocked on that lock must never be all there are. Measured: 50
 # concurrent sign-ups without this limit deadlocked until the pool timeout.
 MAX_CONCURRENT_SESSIONS = 16
+
+# Requests outside the cap that open a session of their own (the admin pages' login, the job
+# system) get the few extra connections, so the capped ones never wait for the pool.
+_POOL_EXTRA = 4
+
+
+def engine_pool_options() -> dict[str, Any]:
+    """``create_engine`` pool options sized to the session cap: a capped request never waits."""
+    return {
+        "pool_size": MAX_CONCURRENT_SESSIONS,
+        "max_overflow": _POOL_EXTRA,
+        "pool_timeout": POOL_TIMEOUT_S,
+    }
+
 
 DbSession = Annotated[
     Session, Depends(get_db, scope="function", max_concurrency=MAX_CONCURRENT_SESSIONS)
