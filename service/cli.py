@@ -78,6 +78,19 @@ def _silence_stdout() -> None:
         pass
 
 
+def _one_line(exc: Exception) -> str:
+    """The message of ``exc``; a settings error (pydantic) as one line naming the variables."""
+    from pydantic import ValidationError
+
+    if not isinstance(exc, ValidationError) or exc.title != "Settings":
+        return str(exc)
+    problems = [
+        f"DEMEANOR_{'_'.join(str(part) for part in error['loc']).upper()}: {error['msg']}"
+        for error in exc.errors(include_url=False, include_input=False)
+    ]
+    return "invalid setting " + "; ".join(problems)
+
+
 def _error(command: str, message: str) -> int:
     print(f"demeanor {command}: error: {message}", file=sys.stderr)
     return 2
@@ -88,9 +101,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if getattr(args, "requires_database", False):
+            from service.config import get_settings
             from service.db.schema_check import check_existing_database
 
-            check_existing_database(_database_url())
+            check_existing_database(get_settings().database_url)
         status = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, inside the handler, not at exit
         return status
@@ -98,7 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _silence_stdout()
         return EXIT_BROKEN_PIPE
     except (DemeanorError, ValueError, FileNotFoundError) as exc:
-        return _error(args.command, str(exc))
+        return _error(args.command, _one_line(exc))
     except KeyboardInterrupt:
         return 130
     except Exception as exc:

@@ -23,7 +23,7 @@ from service.core.gait.gait import Gait
 from service.core.gait.loading import expand_gait_paths, load_gait
 from service.csv_safety import write_csv
 
-__all__ = ["features_rows", "register", "run"]
+__all__ = ["calibration_warning", "features_rows", "register", "run"]
 
 
 def _units(text: str) -> str | float:
@@ -123,18 +123,24 @@ def _require_finite(files: list[Path], gaits: list[Gait], matrix: NDArray[np.flo
         )
 
 
+def calibration_warning(file: Path | str, gait: Gait) -> str | None:
+    """A warning when ``gait`` begins with calibration frames (a T-pose or a jump of the root,
+    ``leading_calibration_frames``), which the paper's features keep unless --drop-tpose is
+    given; None for a clip that starts walking. For every command that loads gait files."""
+    n = leading_calibration_frames(gait.frames, gait.fps)
+    if n <= 0:
+        return None
+    return (
+        f"{file}: the first {n} frame(s) look like a calibration pose (a T-pose or a jump of "
+        "the root) and distort speed, acceleration and jerk; --drop-tpose drops them"
+    )
+
+
 def _warn_calibration_frames(files: list[Path], gaits: list[Gait], command: str) -> None:
-    """Say which clips begin with calibration frames (a T-pose or a jump of the root), which
-    the paper's features keep unless --drop-tpose is given."""
     for file, gait in zip(files, gaits, strict=True):
-        n = leading_calibration_frames(gait.frames, gait.fps)
-        if n > 0:
-            print(
-                f"demeanor {command}: warning: {file}: the first {n} frame(s) look like a "
-                "calibration pose (a T-pose or a jump of the root) and distort speed, "
-                "acceleration and jerk; --drop-tpose drops them",
-                file=sys.stderr,
-            )
+        message = calibration_warning(file, gait)
+        if message is not None:
+            print(f"demeanor {command}: warning: {message}", file=sys.stderr)
 
 
 def features_rows(

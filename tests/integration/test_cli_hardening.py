@@ -295,3 +295,23 @@ def test_every_listed_command_is_offered() -> None:
         "serve", "import", "features", "analyze", "train", "classify", "export", "simulate",
         "users",
     }  # fmt: skip
+
+
+# ---- broken settings are named too ----
+
+
+def test_an_invalid_setting_is_one_line_naming_the_variable(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("DEMEANOR_MAX_BODY_BYTES", "lots")
+    monkeypatch.setenv("DEMEANOR_DATABASE_URL", f"sqlite:///{tmp_path / 'x.db'}")
+    get_settings.cache_clear()
+    try:
+        for argv in (["export", "responses", "--study", "demo"], ["analyze", "--study", "demo"]):
+            assert main(argv) == 2
+            line = _one_error_line(capsys.readouterr().err, argv[0])
+            assert "invalid setting DEMEANOR_MAX_BODY_BYTES: " in line, line
+            assert "lots" not in line  # values are not echoed (they may be secrets)
+    finally:
+        get_settings.cache_clear()
+    assert not (tmp_path / "x.db").exists()
