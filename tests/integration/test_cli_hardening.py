@@ -315,3 +315,19 @@ def test_an_invalid_setting_is_one_line_naming_the_variable(
     finally:
         get_settings.cache_clear()
     assert not (tmp_path / "x.db").exists()
+
+
+def test_a_file_that_is_not_a_database_and_a_folder_are_named(
+    tmp_path: Path, use_database: Callable[[str], None], capsys: pytest.CaptureFixture[str]
+) -> None:
+    garbage = tmp_path / "notes.db"
+    garbage.write_text("these are not the tables you are looking for\n" * 100)
+    use_database(f"sqlite:///{garbage}")
+    assert main(["export", "responses", "--study", "demo"]) == 2
+    line = _one_error_line(capsys.readouterr().err, "export")
+    assert f"cannot use the database sqlite:///{garbage}" in line and "not a database" in line
+    assert garbage.read_text().startswith("these are not")  # left untouched
+    use_database(f"sqlite:///{tmp_path}")
+    assert main(["train", "--study", "demo"]) == 2
+    line = _one_error_line(capsys.readouterr().err, "train")
+    assert "is a folder, not a SQLite file" in line, line
