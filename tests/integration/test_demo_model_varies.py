@@ -111,3 +111,31 @@ def test_synthetic_walks_get_different_answers(demo_model: LoadedModel) -> None:
     # Inside the training population nothing extrapolates far.
     extent = demo_model.level5.extrapolation(compute_features_many(gaits))
     assert extent.max() < 3.0
+
+
+def test_demo_recipe_mixes_capture_rates_and_repeats_with_its_seed(
+    factory: sessionmaker[Session],
+) -> None:
+    from sqlalchemy import select
+
+    from service.db.models.study import Stimulus, Study
+
+    def stimuli(slug: str) -> list[tuple[str, float, int, bytes]]:
+        with session_scope(factory, write=False) as session:
+            study_id = session.scalars(select(Study.id).where(Study.slug == slug)).one()
+            rows = session.execute(
+                select(Stimulus.gait_id, Stimulus.fps, Stimulus.n_frames, Stimulus.frames)
+                .where(Stimulus.study_id == study_id)
+                .order_by(Stimulus.gait_id)
+            ).all()
+        return [tuple(row) for row in rows]  # type: ignore[misc]
+
+    slugs = [f"demo-recipe-{secrets.token_hex(4)}" for _ in range(3)]
+    for slug, seed in zip(slugs, (5, 5, 6), strict=True):
+        with session_scope(factory) as session:
+            create_demo_study(session, slug=slug, seed=seed, datasets=(("X", 12, 4),), n_frames=40)
+    first, again, other = (stimuli(slug) for slug in slugs)
+    assert first == again
+    assert [row[3] for row in first] != [row[3] for row in other]
+    assert {row[1] for row in first} == {30.0, 60.0}
+    assert {row[2] for row in first} == {40}
