@@ -1,21 +1,123 @@
-"""Serving a stimulus' joint positions to the player."""
+"""Serving a stimulus' joint positions to the player.
+
+A stimulus never changes once imported, and every participant of a study downloads the same
+few hundred of them, so the serialised JSON (and its gzip form) is kept in a small in-process
+LRU (``StimulusCache``). Each request still reads the study's status (one indexed row, no
+frames), so a stimulus stops being served the moment its study is closed. The cache key carries
+the database, the study's slug and creation time and the gait id besides the stimulus id, so a
+row id reused after a delete (SQLite may) or another database in the same process never serves
+someone else's clip.
+"""
 
 from __future__ import annotations
 
+import gzip
+import hashlib
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import orjson
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.core.gait.gait import JOINT_NAMES
-from service.db.models.study import StudyStatus
+from service.db.models.study import Stimulus, Study, StudyStatus
 from service.db.repositories.study import frames_from_bytes, get_stimulus
 from service.errors import NotFound
 
-__all__ = ["stimulus_payload"]
+__all__ = [
+    "CACHE_MAX_BYTES",
+    "GZIP_LEVEL",
+    "JOINT_DECIMALS",
+    "StimulusBody",
+    "StimulusCache",
+    "stimulus_body",
+    "stimulus_cache",
+    "stimulus_payload",
+]
 
 JOINT_DECIMALS = 4
+# The demo's 179 clips take ~41 MB as JSON and ~10 MB gzipped: all of them fit.
+CACHE_MAX_BYTES = 96 * 1024 * 1024
+# Level 6 (the middleware's) costs ~3 ms per 232 KB clip once; cached, it costs nothing again.
+GZIP_LEVEL = 6
 _SERVED_STATUSES = (StudyStatus.OPEN.value, StudyStatus.PAUSED.value)
+
+
+@dataclass(frozen=True)
+class StimulusBody:
+    """A stimulus' JSON bytes, gzipped too, each with its strong ETag (quoted)."""
+
+    json: bytes
+    gzip: bytes
+    etag: str
+    gzip_etag: str
+
+    @property
+    def size(self) -> int:
+        return len(self.json) + len(self.gzip)
+
+    def matches(self, if_none_match: str | None) -> bool:
+        """True when an ``If-None-Match`` header names either representation (or is ``*``)."""
+        if not if_none_match:
+            return False
+        tags = {t.strip().removeprefix("W/") for t in if_none_match.split(",")}
+        return "*" in tags or self.etag in tags or self.gzip_etag in tags
+
+
+class StimulusCache:
+    """A thread-safe LRU of ``StimulusBody`` bounded by total bytes."""
+
+    def __init__(self, max_bytes: int = CACHE_MAX_BYTES) -> None:
+        if max_bytes < 0:
+            raise ValueError(f"max_bytes is {max_bytes}; expected >= 0")
+        self.max_bytes = max_bytes
+        self._items: OrderedDict[tuple[Any, ...], StimulusBody] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, key: tuple[Any, ...]) -> StimulusBody | None:
+        with self._lock:
+            body = self._items.get(key)
+            if body is None:
+                self.misses += 1
+                return None
+            self._items.move_to_end(key)
+            self.hits += 1
+            return body
+
+    def put(self, key: tuple[Any, ...], body: StimulusBody) -> None:
+        if body.size > self.max_bytes:
+            return
+        with self._lock:
+            old = self._items.pop(key, None)
+            if old is not None:
+                self._bytes -= old.size
+            self._items[key] = body
+            self._bytes += body.size
+            while self._bytes > self.max_bytes:
+                _, evicted = self._items.popitem(last=False)
+                self._bytes -= evicted.size
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+            self._bytes = 0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    @property
+    def total_bytes(self) -> int:
+        return self._bytes
+
+
+stimulus_cache = StimulusCache()
 
 
 def stimulus_payload(session: Session, stimulus_id: int) -> dict[str, Any]:
@@ -39,3 +141,42 @@ def stimulus_payload(session: Session, stimulus_id: int) -> dict[str, Any]:
         "joint_names": list(JOINT_NAMES),
         "joints": frames,
     }
+
+
+def _etag(data: bytes, suffix: str = "") -> str:
+    return f'"{hashlib.blake2b(data, digest_size=16).hexdigest()}{suffix}"'
+
+
+def _build(session: Session, stimulus_id: int) -> StimulusBody:
+    data = orjson.dumps(stimulus_payload(session, stimulus_id), option=orjson.OPT_SERIALIZE_NUMPY)
+    # mtime=0: the same bytes every time, so the gzip ETag is stable across processes.
+    packed = gzip.compress(data, compresslevel=GZIP_LEVEL, mtime=0)
+    tag = _etag(data)
+    return StimulusBody(json=data, gzip=packed, etag=tag, gzip_etag=f"{tag[:-1]}-gz\"")
+
+
+def stimulus_body(
+    session: Session, stimulus_id: int, *, cache: StimulusCache | None = None
+) -> StimulusBody:
+    """The serialised stimulus (see :func:`stimulus_payload`), from ``cache`` when it is there.
+
+    Always checks the study's status first (404 unless open or paused).
+    """
+    cache = stimulus_cache if cache is None else cache
+    row = session.execute(
+        select(Study.status, Study.slug, Study.created_at, Stimulus.gait_id)
+        .join(Study, Study.id == Stimulus.study_id)
+        .where(Stimulus.id == stimulus_id)
+    ).one_or_none()
+    if row is None:
+        raise NotFound(f"no stimulus with id {stimulus_id}")
+    status, slug, created_at, gait_id = row
+    if status not in _SERVED_STATUSES:
+        raise NotFound(f"no stimulus with id {stimulus_id} in a running study")
+    bind = session.get_bind()
+    key = (str(bind.engine.url), stimulus_id, slug, str(created_at), gait_id)
+    body = cache.get(key)
+    if body is None:
+        body = _build(session, stimulus_id)
+        cache.put(key, body)
+    return body

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated
 
-import orjson
-from fastapi import APIRouter, Path, Response
+from fastapi import APIRouter, Header, Path, Response
 
-from service.studies.stimuli import stimulus_payload
+from service.studies.stimuli import stimulus_body
 from service.web.deps import DbSession
 
 router = APIRouter(prefix="/api/v1", tags=["participant"])
@@ -20,11 +19,46 @@ StimulusId = Annotated[int, Path(ge=1, le=2**31 - 1)]
     "/stimuli/{stimulus_id}.json",
     responses={200: {"description": "{id, fps, n_frames, joint_names, joints: T x 16 x 3}"}},
 )
-def get_stimulus(stimulus_id: StimulusId, db: DbSession) -> Response:
-    """One gait: frames per second and joint positions (metres, y up, canonical joint order)."""
-    payload = stimulus_payload(db, stimulus_id)
-    body = orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
+def get_stimulus(
+    stimulus_id: StimulusId,
+    db: DbSession,
+    if_none_match: Annotated[str | None, Header()] = None,
+    accept_encoding: Annotated[str | None, Header()] = None,
+) -> Response:
+    """One gait: frames per second and joint positions (metres, y up, canonical joint order).
+
+    Served from an in-process cache (P) with a strong ETag; ``If-None-Match`` gives 304. The
+    gzip form is compressed once and sent as is (the middleware leaves encoded bodies alone).
+    """
+    body = stimulus_body(db, stimulus_id)
+    use_gzip = _accepts_gzip(accept_encoding)
     # Stimuli never change once imported.
-    return Response(
-        body, media_type="application/json", headers={"Cache-Control": "public, max-age=3600"}
-    )
+    headers = {
+        "Cache-Control": "public, max-age=86400",
+        "ETag": body.gzip_etag if use_gzip else body.etag,
+        "Vary": "Accept-Encoding",
+    }
+    if body.matches(if_none_match):
+        return Response(status_code=304, headers=headers)
+    if use_gzip:
+        headers["Content-Encoding"] = "gzip"
+        return Response(body.gzip, media_type="application/json", headers=headers)
+    return Response(body.json, media_type="application/json", headers=headers)
+
+
+def _accepts_gzip(accept_encoding: str | None) -> bool:
+    for part in (accept_encoding or "").split(","):
+        coding, _, params = part.partition(";")
+        if coding.strip().lower() not in ("gzip", "*"):
+            continue
+        params = params.strip().lower()
+        # "gzip;q=0" refuses it; any other weight (or none) accepts it.
+        return not params.startswith("q=") or _q_positive(params[2:])
+    return False
+
+
+def _q_positive(q: str) -> bool:
+    try:
+        return float(q) > 0
+    except ValueError:
+        return False
