@@ -151,3 +151,62 @@ def test_a_study_without_labels_answers_404(
     response = client.get("/api/v1/characters", params={"level": "N", "study": slug})
     assert response.status_code == 404
     assert f"study '{slug}' has no labelled gaits yet" in response.json()["detail"]
+
+
+@pytest.mark.parametrize(
+    ("params", "parameter", "reason"),
+    [
+        ({"max_speed": "inf"}, "query.max_speed", "finite number"),
+        ({"max_speed": "-inf"}, "query.max_speed", "finite number"),
+        ({"max_speed": "1e309"}, "query.max_speed", "finite number"),
+        ({"max_speed": "nan"}, "query.max_speed", "finite number"),
+        ({"max_speed": "-0.5"}, "query.max_speed", "greater than or equal to 0"),
+        ({"seed": "-1"}, "query.seed", "greater than or equal to 0"),
+        ({"seed": str(2**53 + 1)}, "query.seed", "less than or equal to 9007199254740992"),
+        ({"seed": "1.5"}, "query.seed", "integer"),
+    ],
+)
+def test_bad_speed_or_seed_answers_422_naming_the_parameter(
+    client: TestClient,
+    labelled: dict[str, Any],
+    params: dict[str, str],
+    parameter: str,
+    reason: str,
+) -> None:
+    response = client.get("/api/v1/characters", params={"level": "D", **params})
+    assert response.status_code == 422, response.text
+    detail = response.json()["detail"]
+    assert isinstance(detail, str)
+    assert detail.startswith(parameter), detail
+    assert reason in detail, detail
+
+
+def test_the_largest_seed_and_a_zero_speed_limit_are_accepted(
+    client: TestClient, labelled: dict[str, Any]
+) -> None:
+    largest = client.get("/api/v1/characters", params={"level": "HS", "seed": 2**53})
+    assert largest.status_code == 200, largest.text
+    assert labelled["levels"][largest.json()["gait_id"]] == "HS"
+    # Zero is a valid limit: no synthetic walker stands still, so it answers 404, not 422.
+    standing = client.get("/api/v1/characters", params={"level": "HS", "max_speed": 0})
+    assert standing.status_code == 404, standing.text
+
+
+def test_the_cores_value_error_is_a_422(
+    client: TestClient, labelled: dict[str, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The core's own ValueError (which the query rules now keep out) still answers 422: the
+    route's limit reaches Algorithm 1 as infinity, and its real check rejects it."""
+    from service.core.characters import choose_character_gait
+
+    def with_infinite_limit(candidates: Any, level: str, **kwargs: Any) -> Any:
+        return choose_character_gait(
+            candidates, level, max_speed=float("inf"), seed=kwargs.get("seed")
+        )
+
+    monkeypatch.setattr("service.modeling.characters.choose_character_gait", with_infinite_limit)
+    response = client.get("/api/v1/characters", params={"level": "D", "max_speed": 1.0})
+    assert response.status_code == 422
+    assert response.json() == {
+        "detail": "query: max_speed is inf; expected a finite number >= 0 (m/s)"
+    }
