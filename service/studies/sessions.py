@@ -25,6 +25,7 @@ from typing import Any
 from urllib.parse import urlencode
 
 from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from service.core.study.assignment import allocate
@@ -32,7 +33,6 @@ from service.core.study.design import attention_passed, items_from_json, validat
 from service.db.base import utcnow
 from service.db.engine import begin_write
 from service.db.models.study import (
-    Answer,
     Participant,
     ParticipantStatus,
     Study,
@@ -332,13 +332,10 @@ def _resume(
 def _by_token(session: Session, token: str) -> tuple[Participant, Study]:
     if len(token) not in _TOKEN_LENGTHS:
         raise NotFound("unknown session token")
-    participant = responses_repo.find_participant_by_token_hash(session, hash_token(token))
-    if participant is None:
+    found = responses_repo.find_participant_and_study_by_token_hash(session, hash_token(token))
+    if found is None:
         raise NotFound("unknown session token")
-    study = session.get(Study, participant.study_id)
-    if study is None:  # cascade makes this impossible; kept as a clear message
-        raise NotFound("the session's study no longer exists")
-    return participant, study
+    return found
 
 
 def _active(session: Session, study: Study, participant: Participant, now: datetime) -> None:
@@ -390,13 +387,21 @@ def submit_answer(
     *,
     now: datetime | None = None,
 ) -> AnswerOutcome:
-    """Store the answer to one trial, once. ``created`` is False for an identical repeat."""
+    """Store the answer to one trial, once. ``created`` is False for an identical repeat.
+
+    The hot path of a study, in four statements: one lookup (token, participant, study, trial
+    and any stored answer, joined), the participant's activity update, one
+    ``INSERT ... ON CONFLICT DO NOTHING`` and one count of the progress.
+    """
     now = now or utcnow()
-    participant, study = _by_token(session, token)
-    found = responses_repo.get_trial(session, participant.id, trial_id)
+    if len(token) not in _TOKEN_LENGTHS:
+        raise NotFound("unknown session token")
+    found = responses_repo.answer_context(session, hash_token(token), trial_id)
     if found is None:
+        raise NotFound("unknown session token")
+    participant, study, trial, existing = found
+    if trial is None:
         raise NotFound(f"trial {trial_id} is not part of this session")
-    trial, existing = found
     try:
         ratings = validate_ratings(items_from_json(study.items), answer_in.ratings)
     except ValueError as exc:
@@ -407,10 +412,16 @@ def submit_answer(
         if participant.status == ParticipantStatus.COMPLETED.value:
             raise Conflict("this session is completed; it takes no more answers")
         _active(session, study, participant, now)
-        new = _new_answer(trial, participant, ratings, answer_in, now)
-        stored = responses_repo.insert_answer(session, new)
-        if stored is not None:
-            return _outcome(session, participant, trial, stored, created=True)
+        try:
+            created = responses_repo.insert_answer_once(
+                session, _new_answer(trial, participant, ratings, answer_in, now)
+            )
+        except IntegrityError as exc:  # the trial vanished meanwhile (a foreign key)
+            raise Conflict(
+                f"trial {trial_id}: the answer could not be stored; send it again"
+            ) from exc
+        if created:
+            return _outcome(session, participant, trial, now, created=True)
         refreshed = responses_repo.get_trial(session, participant.id, trial_id)
         existing = refreshed[1] if refreshed else None
         if existing is None:  # the concurrent insert was rolled back after all
@@ -420,7 +431,7 @@ def submit_answer(
             f"trial {trial_id} already has a different answer {dict(existing.ratings)}; "
             "answers are never overwritten"
         )
-    return _outcome(session, participant, trial, existing, created=False)
+    return _outcome(session, participant, trial, existing.received_at, created=False)
 
 
 def _new_answer(
@@ -429,34 +440,39 @@ def _new_answer(
     ratings: dict[str, int],
     answer_in: AnswerIn,
     now: datetime,
-) -> Answer:
+) -> dict[str, Any]:
     passed: bool | None = None
     if trial.kind == TrialKind.ATTENTION_CHECK.value:
         passed = attention_passed(trial.attention_expected or {}, ratings)
-    return Answer(
-        trial_id=trial.id,
-        participant_id=participant.id,
-        ratings=ratings,
-        watched_ms=answer_in.watched_ms,
-        dropped_frames=answer_in.dropped_frames,
-        client_shown_at=answer_in.client_shown_at,
-        client_answered_at=answer_in.client_answered_at,
-        attention_passed=passed,
-        received_at=now,
-    )
+    return {
+        "trial_id": trial.id,
+        "participant_id": participant.id,
+        "ratings": ratings,
+        "watched_ms": answer_in.watched_ms,
+        "dropped_frames": answer_in.dropped_frames,
+        "client_shown_at": answer_in.client_shown_at,
+        "client_answered_at": answer_in.client_answered_at,
+        "attention_passed": passed,
+        "received_at": now,
+    }
 
 
 def _outcome(
-    session: Session, participant: Participant, trial: Trial, answer: Answer, *, created: bool
+    session: Session,
+    participant: Participant,
+    trial: Trial,
+    received_at: datetime,
+    *,
+    created: bool,
 ) -> AnswerOutcome:
-    trials = responses_repo.participant_trials(session, participant.id)
-    answered = sum(1 for _, a in trials if a is not None)
+    # One COUNT: the progress, without loading every trial and answer.
+    answered, total = responses_repo.progress(session, participant.id)
     return AnswerOutcome(
         created=created,
         trial_id=trial.id,
-        received_at=answer.received_at,
+        received_at=received_at,
         answered=answered,
-        total=len(trials),
+        total=total,
     )
 
 

@@ -5,20 +5,25 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from sqlalchemy import delete, select
+from sqlalchemy import and_, delete, func, select
+from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.db.models.study import Answer, Participant, SessionToken, Trial
+from service.db.models.study import Answer, Participant, SessionToken, Study, Trial
 
 __all__ = [
     "add_token",
     "add_trials",
+    "answer_context",
     "find_participant",
+    "find_participant_and_study_by_token_hash",
     "find_participant_by_token_hash",
     "get_trial",
     "insert_answer",
+    "insert_answer_once",
     "participant_trials",
+    "progress",
     "revoke_older_tokens",
 ]
 
@@ -41,6 +46,38 @@ def find_participant_by_token_hash(session: Session, token_hash: str) -> Partici
         .join(SessionToken, SessionToken.participant_id == Participant.id)
         .where(SessionToken.token_hash == token_hash)
     ).one_or_none()
+
+
+def find_participant_and_study_by_token_hash(
+    session: Session, token_hash: str
+) -> tuple[Participant, Study] | None:
+    """The token's participant and study in one query (the hot path of every token request)."""
+    row = session.execute(
+        select(Participant, Study)
+        .join(SessionToken, SessionToken.participant_id == Participant.id)
+        .join(Study, Study.id == Participant.study_id)
+        .where(SessionToken.token_hash == token_hash)
+    ).one_or_none()
+    return None if row is None else (row[0], row[1])
+
+
+def answer_context(
+    session: Session, token_hash: str, trial_id: int
+) -> tuple[Participant, Study, Trial | None, Answer | None] | None:
+    """Everything an answer needs, in one query: the token's participant and study, and the
+    trial ``trial_id`` if it is that participant's (else None) with its stored answer (or None).
+
+    None when the token is unknown.
+    """
+    row = session.execute(
+        select(Participant, Study, Trial, Answer)
+        .join(SessionToken, SessionToken.participant_id == Participant.id)
+        .join(Study, Study.id == Participant.study_id)
+        .outerjoin(Trial, and_(Trial.id == trial_id, Trial.participant_id == Participant.id))
+        .outerjoin(Answer, Answer.trial_id == Trial.id)
+        .where(SessionToken.token_hash == token_hash)
+    ).one_or_none()
+    return None if row is None else (row[0], row[1], row[2], row[3])
 
 
 def add_token(session: Session, participant: Participant, token_hash: str) -> None:
@@ -99,6 +136,38 @@ def get_trial(
         .where(Trial.id == trial_id, Trial.participant_id == participant_id)
     ).one_or_none()
     return None if row is None else (row[0], row[1])
+
+
+def progress(session: Session, participant_id: int) -> tuple[int, int]:
+    """``(answered, total)`` trials of the participant, counted in one query."""
+    answered, total = session.execute(
+        select(func.count(Answer.id), func.count(Trial.id))
+        .select_from(Trial)
+        .outerjoin(Answer, Answer.trial_id == Trial.id)
+        .where(Trial.participant_id == participant_id)
+    ).one()
+    return int(answered), int(total)
+
+
+def insert_answer_once(session: Session, values: dict[str, Any]) -> bool:
+    """Insert one answer row; False when its trial already has one (nothing is changed then).
+
+    One ``INSERT ... ON CONFLICT (trial_id) DO NOTHING`` on SQLite and PostgreSQL (no
+    savepoint round trips): a concurrent duplicate waits for the first writer's commit
+    (PostgreSQL) or for the write lock (SQLite) and then inserts nothing. Other dialects use
+    the savepoint of :func:`insert_answer`.
+    """
+    name = session.get_bind().dialect.name
+    if name not in ("sqlite", "postgresql"):
+        return insert_answer(session, Answer(**values)) is not None
+    dialect_insert = sqlite.insert if name == "sqlite" else postgresql.insert
+    statement = (
+        dialect_insert(Answer)
+        .values(**values)
+        .on_conflict_do_nothing(index_elements=[Answer.trial_id])
+        .returning(Answer.id)
+    )
+    return session.execute(statement).scalar_one_or_none() is not None
 
 
 def insert_answer(session: Session, answer: Answer) -> Answer | None:
