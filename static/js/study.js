@@ -195,7 +195,8 @@
   /* The server's view of an existing session; returns false when the token is unknown. */
   function fetchState() {
     return request("GET", sessionUrl()).then(function (res) {
-      // 404: unknown token; 422: not even token-shaped (a damaged record).
+      // 404: unknown token, whatever its shape (a damaged record, or revoked: the server keeps
+      // only the newest few tokens of a worker); 422 is kept for older servers.
       if ([401, 404, 410, 422].indexOf(res.status) >= 0) return false;
       if (res.status !== 200) { fail(detailOf(res.body, res.status)); return null; }
       var state = res.body || {};
