@@ -103,6 +103,7 @@ def classify_rows(paths: list[str], args: argparse.Namespace) -> list[dict[str, 
     from service.config import get_settings
     from service.core.gait.features import FEATURE_NAMES
     from service.db.engine import make_engine, make_sessionmaker
+    from service.modeling.gait_minimum import CLASSIFY_MINIMUM
     from service.modeling.serving import ActiveModelCache
 
     engine = make_engine(get_settings().database_url)
@@ -111,6 +112,8 @@ def classify_rows(paths: list[str], args: argparse.Namespace) -> list[dict[str, 
     finally:
         engine.dispose()
     rows = features_rows(paths, args)
+    for file, gait, _ in rows:
+        CLASSIFY_MINIMUM.check(gait.n_frames, gait.fps, what=f"file {file!r}")
     matrix = np.array([[features[name] for name in FEATURE_NAMES] for _, _, features in rows])
     answers = model.classify_features(matrix)
     info = model.info()

@@ -28,6 +28,7 @@ from service.db.models.ml import ModelVersion
 from service.db.repositories import models as model_rows
 from service.errors import ServiceUnavailable, Unprocessable
 from service.modeling.compiled import CompiledModel, compile_model
+from service.modeling.gait_minimum import CLASSIFY_MINIMUM
 
 __all__ = [
     "ARTIFACT_FORMAT",
@@ -125,9 +126,14 @@ class LoadedModel:
         Raises
         ------
         Unprocessable
-            When a gait's features are not finite (coordinates so large that speeds or
+            When a gait is shorter than ``CLASSIFY_MINIMUM`` (its features would not all be
+            measured), or its features are not finite (coordinates so large that speeds or
             accelerations overflow): such a gait is not a walk in metres.
         """
+        for row, gait in enumerate(gaits):
+            CLASSIFY_MINIMUM.check(
+                gait.n_frames, gait.fps, what=f"gait {row}" if len(gaits) > 1 else "the gait"
+            )
         info = self.info()
         # Overflow is reported below as a client error, not as warnings in the server log.
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):

@@ -25,6 +25,7 @@ from starlette.datastructures import UploadFile
 
 from service.core.gait import Gait, GaitValidationError
 from service.errors import Unprocessable
+from service.modeling.gait_minimum import CLASSIFY_MINIMUM
 from service.modeling.gait_payload import MAX_BATCH, GaitPayloadError, parse_classify_body
 from service.modeling.serving import NO_MODEL_DETAIL, ActiveModelCache, LoadedModel
 from service.web.schemas.classify import (
@@ -124,6 +125,8 @@ async def _classify_multipart(request: Request, model: LoadedModel) -> Any:
 
     def work() -> Any:
         gaits = [_load_upload(name, data, skeleton, units) for name, data in files]
+        for (name, _), gait in zip(files, gaits, strict=True):
+            CLASSIFY_MINIMUM.check(gait.n_frames, gait.fps, what=f"file {name!r}")
         answers = model.classify(gaits)
         for answer, (name, _) in zip(answers, files, strict=True):
             answer["file"] = name
@@ -140,7 +143,10 @@ _RESPONSES: dict[int | str, dict[str, Any]] = {
         "description": "The level of the gait; a batch or several files answer `results`",
     },
     413: {"description": "The body is over the size limit (`DEMEANOR_MAX_BODY_BYTES`)"},
-    422: {"description": "A malformed gait; `detail` names the field and the reason"},
+    422: {
+        "description": "A malformed gait, or one shorter than "
+        f"{CLASSIFY_MINIMUM.describe()}; `detail` names the field and the reason"
+    },
     503: {"description": f"No model is active: `{{\"detail\": \"{NO_MODEL_DETAIL}\"}}`"},
 }
 
@@ -149,8 +155,9 @@ async def classify(request: Request) -> Response:
     """Predict the dominance level of a gait (or a batch, or uploaded motion files).
 
     JSON: `{"fps": number > 0, "joints": [[[x, y, z] x 16] x T]}` in the canonical joint order,
-    metres, y up; optional `joint_names` (the 16 names in the order of the columns sent) and
-    `units` (`m`, `cm`, `mm`, `in` or metres per unit). A batch is `{"gaits": [gait, ...]}`.
+    metres, y up, at least 4 frames and 0.5 s (`CLASSIFY_MINIMUM`); optional `joint_names`
+    (the 16 names in the order of the columns sent) and `units` (`m`, `cm`, `mm`, `in` or
+    metres per unit). A batch is `{"gaits": [gait, ...]}`.
     Multipart: one or more `file` fields (BVH, .npy, .json, .csv) with optional `skeleton`
     and `units` fields, read by the same importer as `demeanor import`.
     """

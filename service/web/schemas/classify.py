@@ -6,7 +6,8 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
-from service.core.gait import JOINT_NAMES, MAX_FPS, MIN_FPS, MIN_FRAMES, N_JOINTS
+from service.core.gait import JOINT_NAMES, MAX_FPS, MIN_FPS, N_JOINTS
+from service.modeling.gait_minimum import CLASSIFY_MINIMUM
 from service.modeling.gait_payload import MAX_BATCH, UNIT_FACTORS
 
 __all__ = [
@@ -77,9 +78,11 @@ _GAIT: dict[str, Any] = {
         },
         "joints": {
             "type": "array",
-            "minItems": MIN_FRAMES,
+            "minItems": CLASSIFY_MINIMUM.frames,
             "description": f"Frames x {N_JOINTS} joints x [x, y, z], joints in this order: "
-            + ", ".join(JOINT_NAMES),
+            + ", ".join(JOINT_NAMES)
+            + f"; {CLASSIFY_MINIMUM.describe()} (max({CLASSIFY_MINIMUM.frames}, "
+            f"ceil({CLASSIFY_MINIMUM.seconds:g} x fps)) frames), else 422",
             "items": {
                 "type": "array",
                 "minItems": N_JOINTS,
