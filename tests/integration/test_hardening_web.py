@@ -409,3 +409,26 @@ def test_a_nul_in_other_routes_text_is_a_4xx_not_a_500(client: Any) -> None:
     response = client.get("/api/v1/characters", params={"level": "D", "study": "de\x00mo"})
     assert 400 <= response.status_code < 500, response.text
     _is_detail_string(response)
+
+
+@pytest.mark.parametrize("streamed", [False, True])
+def test_a_body_of_exactly_the_limit_is_read_and_judged_on_its_content(
+    client: Any, slug: str, streamed: bool
+) -> None:
+    session = _sign_up(client, slug).json()
+    limit = client.app.state.settings.max_participant_body_bytes
+    head, tail = b'{"ratings": {}, "watched_ms": 1, "pad": "', b'"}'
+    body = head + b"x" * (limit - len(head) - len(tail)) + tail
+    assert len(body) == limit
+
+    def chunks() -> Iterator[bytes]:
+        yield body[: limit // 2]
+        yield body[limit // 2 :]
+
+    response = client.post(
+        f"/api/v1/sessions/{session['token']}/trials/{session['trials'][0]['id']}/response",
+        content=chunks() if streamed else body,
+        headers={"content-type": "application/json"},
+    )
+    assert response.status_code == 422, response.text
+    assert "body.pad: " in _is_detail_string(response)
