@@ -96,7 +96,16 @@ def _load_upload(name: str, data: bytes, skeleton: str, units: str) -> Gait:
             unit_choice: str | float = float(units) if _is_number(units) else units
             return load_gait(path, skeleton=skeleton, units=unit_choice)
         except (GaitValidationError, ValueError, KeyError) as exc:
-            raise Unprocessable(f"file {name!r}: {exc}") from exc
+            raise Unprocessable(f"file {name!r}: {_without_path(str(exc), path)}") from exc
+
+
+def _without_path(message: str, path: Path) -> str:
+    """The importer's message about the temporary copy, told of the client's file instead:
+    the server's temporary folder is none of the client's business."""
+    message = message.replace(f"{path}: ", "", 1)
+    for location in (str(path), str(path.parent)):
+        message = message.replace(location, "the upload")
+    return message
 
 
 def _is_number(text: str) -> bool:
