@@ -9,6 +9,8 @@ then drives two endpoints with the same body, a 300-frame gait at 30 fps as JSON
 
 * ``POST /api/v1/echo-size``: reads the body and answers its length. The floor: everything a
   request costs on this server (HTTP, routing, receiving the body) except the classification.
+  The route exists only on a server started with ``DEMEANOR_BENCHMARK_ROUTES=true``, which this
+  script sets for its own server; a production server answers 404 there.
 * ``POST /classify``: parse (orjson into numpy), validate, 29 features, both SVMs, the answer.
 
 Closed loop: ``--clients`` threads, each with its own keep-alive ``httpx.Client``, send requests
@@ -120,6 +122,8 @@ def start_server(url: str, data_dir: Path, port: int) -> subprocess.Popen[bytes]
         "DEMEANOR_DATA_DIR": str(data_dir),
         "DEMEANOR_EMBEDDED_WORKER": "false",
         "DEMEANOR_MAX_BODY_BYTES": str(8 * 1024 * 1024),
+        # The echo-size floor is mounted only on request (off on a production server).
+        "DEMEANOR_BENCHMARK_ROUTES": "true",
     }
     command = [
         sys.executable, "-m", "uvicorn", "--factory", "service.web.app:create_app",

@@ -45,6 +45,9 @@ class Settings(BaseSettings):
     embedded_worker: bool = True
     # How often (seconds) an app process checks which model version is active; 0 = every request.
     model_refresh_s: float = 1.0
+    # Mount POST /api/v1/echo-size, the floor benchmarks/classify.py measures /classify against
+    # (off in production: it reads any body up to max_body_bytes and does nothing with it).
+    benchmark_routes: bool = False
     https_only_cookies: bool = False
     public_base_url: str | None = None
 

@@ -85,8 +85,10 @@ def _include_routers(app: FastAPI, settings: Settings) -> None:
     app.include_router(admin.router)
     from service.web.routes import pages  # D: participant pages /s/{slug} and /static
     app.include_router(pages.router)
-    from service.web.routes import classify  # G: /classify, /api/v1/classify, echo-size floor
+    from service.web.routes import classify  # G: /classify, /api/v1/classify
     app.include_router(classify.router)
+    if settings.benchmark_routes:  # G: the echo-size floor, only for benchmarks/classify.py
+        app.include_router(classify.benchmark_router)
     from service.web.routes import characters  # G: /api/v1/characters (Algorithm 1)
     app.include_router(characters.router)
     # ---- END ROUTER LIST ----

@@ -180,9 +180,34 @@ def test_body_over_the_limit_answers_413(served: TestClient) -> None:
     assert streamed.status_code == 413
 
 
-def test_echo_size_floor_answers_the_body_length(served: TestClient) -> None:
+def test_echo_size_floor_is_absent_by_default(served: TestClient) -> None:
     body = orjson.dumps(gait_body())
-    assert served.post("/api/v1/echo-size", content=body).json() == {"bytes": len(body)}
+    response = served.post("/api/v1/echo-size", content=body)
+    assert response.status_code == 404
+    assert response.json() == {"detail": "Not Found"}
+    assert "/api/v1/echo-size" not in served.get("/openapi.json").json()["paths"]
+
+
+def test_echo_size_floor_with_benchmark_routes(
+    migrated_url: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The benchmark's server (DEMEANOR_BENCHMARK_ROUTES=true) has the floor, under the same
+    body limit as /classify."""
+    monkeypatch.setenv("DEMEANOR_BENCHMARK_ROUTES", "true")
+    settings = Settings(
+        database_url=migrated_url,
+        embedded_worker=False,
+        data_dir=tmp_path,
+        max_body_bytes=100_000,
+    )
+    assert settings.benchmark_routes is True
+    with TestClient(create_app(settings)) as client:
+        body = orjson.dumps(gait_body(n_frames=20))
+        assert client.post("/api/v1/echo-size", content=body).json() == {"bytes": len(body)}
+        assert "/api/v1/echo-size" in client.get("/openapi.json").json()["paths"]
+        too_big = client.post("/api/v1/echo-size", content=b"x" * 100_001)
+        assert too_big.status_code == 413
+        assert "100000" in too_big.json()["detail"]
 
 
 def test_multipart_bvh_upload_is_classified(served: TestClient, shared_data: Path) -> None:
@@ -206,7 +231,6 @@ def test_openapi_documents_the_manually_parsed_body(served: TestClient) -> None:
     body = schema["paths"]["/classify"]["post"]["requestBody"]["content"]
     assert body["application/json"]["schema"]["oneOf"][0]["required"] == ["fps", "joints"]
     assert "multipart/form-data" in body
-    assert "/api/v1/echo-size" in schema["paths"]
 
 
 def test_no_model_answers_503(fresh_database_url: str, tmp_path: Path) -> None:

@@ -6,8 +6,10 @@ would cost more than the classification. The OpenAPI page still documents the bo
 (``openapi_extra``). A multipart upload of motion files (BVH, or joint arrays) goes through the
 same importer as ``demeanor import``.
 
-``POST /api/v1/echo-size`` reads the body and answers its length: the benchmark floor that
-``benchmarks/classify.py`` compares /classify against (same server, same body).
+``POST /api/v1/echo-size`` (``benchmark_router``) reads the body and answers its length: the
+benchmark floor that ``benchmarks/classify.py`` compares /classify against (same server, same
+body). It is mounted only when ``DEMEANOR_BENCHMARK_ROUTES=true`` (the benchmark sets it for
+its server), so a production server does not read bodies for nothing.
 """
 
 from __future__ import annotations
@@ -35,9 +37,11 @@ from service.web.schemas.classify import (
     EchoSizeAnswer,
 )
 
-__all__ = ["UPLOAD_SUFFIXES", "model_cache", "router"]
+__all__ = ["UPLOAD_SUFFIXES", "benchmark_router", "model_cache", "router"]
 
 router = APIRouter(tags=["classify"])
+# Mounted by create_app only with Settings.benchmark_routes (DEMEANOR_BENCHMARK_ROUTES=true).
+benchmark_router = APIRouter(tags=["benchmark"])
 
 UPLOAD_SUFFIXES = (".bvh", ".npy", ".json", ".csv")
 # Bodies up to this size are parsed and classified on the event loop (about a millisecond for
@@ -197,9 +201,9 @@ for _path in ("/classify", "/api/v1/classify"):
     )
 
 
-@router.post(
+@benchmark_router.post(
     "/api/v1/echo-size",
-    summary="Read the body and answer its length (the benchmark floor)",
+    summary="Read the body and answer its length (the benchmark floor; benchmark servers only)",
     response_model=EchoSizeAnswer,
     openapi_extra={
         "requestBody": {
