@@ -138,6 +138,9 @@ def run_training(
         splits=options.analysis_splits,
         seed=options.seed,
         weights="paper" if options.weights == "paper" else "pca",
+        # Every gait the study shows, so that one nobody rated is listed (warnings and
+        # excluded_gaits of the stored run) instead of silently missing from the labels.
+        expected_gaits={s.gait_id: s.dataset for s in stimuli},
     )
     analysis_json = analysis.to_json()
     labelled = [g for g in analysis.gaits if g.gait_id in by_gait]

@@ -320,3 +320,44 @@ def test_cli_train_detach_only_enqueues(
     queue = SqliteHuey("demeanor", filename=str(tmp_path / "demeanor-queue.db"), results=False)
     assert queue.pending_count() == 1  # waiting for a worker
     queue.storage.close()
+
+
+def test_a_gait_nobody_rated_is_listed_in_the_stored_run(
+    migrated_url: str,
+    module_factory: sessionmaker[Session],
+    unique_slug: Any,
+    tmp_path: Path,
+) -> None:
+    """Gaits imported after the crowd rated the study are named in the run's warnings and
+    excluded gaits (and in the model's metrics), not silently missing from the labels."""
+    from service.core.gait.synth import random_walker_params, synthesize_walk
+    from service.studies.setup import add_gaits
+
+    slug = unique_slug("late-gaits")
+    seed_small_study(module_factory, slug, datasets=(("CMU", 8, 4), ("BML", 10, 5)), seed=3)
+    settings = Settings(database_url=migrated_url, embedded_worker=False, data_dir=tmp_path)
+    with live_server(create_app(settings)) as url:
+        run_simulated_crowd(url, slug, participants=12, seed=2)
+    rng = np.random.default_rng(5)
+    late = ["BML_late_1", "BML_late_2", "CMU_late_1"]
+    with session_scope(module_factory) as session:
+        for gait_id in late:
+            walk = synthesize_walk(random_walker_params(rng), n_frames=60, fps=30.0, seed=9)
+            add_gaits(session, slug, gait_id.split("_")[0], [(gait_id, walk)])
+
+    report = run_training(
+        module_factory, slug, options=TrainingOptions(repeats=2, analysis_splits=3)
+    )
+    with session_scope(module_factory, write=False) as session:
+        run = label_rows.get_analysis_run(session, report.analysis_run_id or -1)
+        version = model_rows.get_model_version(session, report.model_version_id)
+        labelled = label_rows.labelled_stimuli(session, run.id)
+    assert set(late) <= set(run.result["excluded_gaits"])
+    warning = next(w for w in run.result["warnings"] if "have no ratings at all" in w)
+    assert warning.startswith("3 of the study's 21 gaits have no ratings at all")
+    assert "per dataset 'BML': 2, 'CMU': 1" in warning
+    assert all(repr(gait_id) in warning for gait_id in late)
+    assert warning in version.metrics["analysis"]["warnings"]
+    assert not set(late) & {item.stimulus.gait_id for item in labelled}
+    assert not set(late) & set(version.training_gait_ids)
+    assert version.n_train == run.result["n_gaits"] == 18
