@@ -26,7 +26,7 @@ from tests.browser.conftest import LiveServer, install_paused_clock
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-DEMO_CLIP_MS = 10_000  # 300 frames at 30 fps (service.demo)
+DEMO_CLIP_MS = 10_000  # the longest demo clip: 300 frames at 30 fps (service.demo)
 
 
 @pytest.fixture
@@ -190,9 +190,12 @@ def test_participant_journey_survives_reloads_and_a_lost_connection(
         participant_id, status, demographics = participant[0]
         assert status == "completed"
         assert '"age": null' in demographics
+        # Each clip's own length: demo walkers are captured at 30 or 60 fps (service.demo).
         rows = db.execute(
-            "SELECT trial_id, ratings, watched_ms, dropped_frames FROM answer "
-            "WHERE participant_id = ? ORDER BY trial_id",
+            "SELECT a.trial_id, a.ratings, a.watched_ms, a.dropped_frames, "
+            "1000.0 * s.n_frames / s.fps FROM answer a JOIN trial t ON t.id = a.trial_id "
+            "JOIN stimulus s ON s.id = t.stimulus_id "
+            "WHERE a.participant_id = ? ORDER BY a.trial_id",
             (participant_id,),
         ).fetchall()
         checks = db.execute(
@@ -210,9 +213,9 @@ def test_participant_journey_survives_reloads_and_a_lost_connection(
     ]
     assert [passed for *_, passed in checks] == [1]
     assert sorted(trial_id for trial_id, *_ in rows) == sorted(given)  # each exactly once
-    for trial_id, ratings_json, watched_ms, dropped_frames in rows:
+    for trial_id, ratings_json, watched_ms, dropped_frames, clip_ms in rows:
         assert json.loads(ratings_json) == given[trial_id]
-        assert watched_ms >= DEMO_CLIP_MS
+        assert watched_ms >= clip_ms - 1  # a whole viewing (ms rounded down)
         assert dropped_frames is not None and dropped_frames >= 0
 
 
