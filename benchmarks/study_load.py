@@ -101,7 +101,9 @@ def run_one(backend: str, url: str, servers: list[LocalServer], participants: in
                          max_seconds=max_seconds)
     cpu_before = sum(s.cpu_seconds() for s in servers)
     load_before = os.getloadavg()[0]
+    client_before = time.process_time()
     report = asyncio.run(run_crowd(config))
+    client_cpu = time.process_time() - client_before
     server_cpu = sum(s.cpu_seconds() for s in servers) - cpu_before
     stored, distinct = count_answers(url, config.run_id)
     summary = report.summary()
@@ -130,6 +132,11 @@ def run_one(backend: str, url: str, servers: list[LocalServer], participants: in
         "server_cpu_ms_per_participant": round(
             1000 * server_cpu / max(summary["sessions_completed"], 1), 1
         ),
+        # The crowd shares the machine's cores with the servers: its CPU is load they lose.
+        "client_cpu_ms_per_participant": round(
+            1000 * client_cpu / max(summary["sessions_completed"], 1), 1
+        ),
+        "server_libraries": sorted(set().union(*(s.loaded_libraries() for s in servers))),
         "psiturk_participants_per_s": psiturk_rate,
         "psiturk_allocation_p99_ms": psiturk_p99,
         "vs_psiturk": None if psiturk_rate is None else round(rate / psiturk_rate, 2),
@@ -146,7 +153,9 @@ def print_run(row: dict[str, Any]) -> None:
         f"{row['answers_stored']}  failures {row['failures'] or 'none'}"
     )
     print(f"          server CPU {row['server_cpu_ms_per_participant']} ms/participant "
-          f"(psiTurk about 50); load average before {row['load_average_1min_before']}")
+          f"(psiTurk about 50), crowd client CPU {row['client_cpu_ms_per_participant']} ms/"
+          f"participant; server uses {'+'.join(row['server_libraries']) or 'asyncio+h11'}; "
+          f"load average before {row['load_average_1min_before']}")
     print("          " + "  ".join(
         f"{kind} p50 {lat[kind]['p50']} p99 {lat[kind]['p99']} ms" for kind in REQUEST_KINDS
         if lat[kind]["n"]
@@ -181,14 +190,16 @@ def main(argv: list[str] | None = None) -> int:
                 ExitStack() as stack:
             folder = Path(tmp)
             env = {"DEMEANOR_EMBEDDED_WORKER": "false"}
+            # No access log: one line per request is CPU the server would not spend measuring.
+            quiet = {"extra_env": env, "access_log": False}
             if backend == "sqlite":
                 url = f"sqlite:///{folder / 'load.db'}"
-                servers = [stack.enter_context(LocalServer(url, folder / "a", extra_env=env))]
+                servers = [stack.enter_context(LocalServer(url, folder / "a", **quiet))]
             else:
                 url = stack.enter_context(postgres_database())
                 # The first migrates and seeds the demo study; the second finds it there.
-                servers = [stack.enter_context(LocalServer(url, folder / "a", extra_env=env))]
-                servers.append(stack.enter_context(LocalServer(url, folder / "b", extra_env=env)))
+                servers = [stack.enter_context(LocalServer(url, folder / "a", **quiet))]
+                servers.append(stack.enter_context(LocalServer(url, folder / "b", **quiet)))
             for participants in args.participants:
                 for concurrency in args.concurrency:
                     row = run_one(backend, url, servers, participants, concurrency,

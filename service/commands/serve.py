@@ -126,6 +126,8 @@ def register(subparsers: Any) -> None:
                         help="do not create the demo study on an empty database")
     parser.add_argument("--forwarded-allow-ips", default="127.0.0.1", metavar="IPS",
                         help="proxies trusted for X-Forwarded-* headers (default 127.0.0.1)")
+    parser.add_argument("--no-access-log", action="store_true",
+                        help="do not log every request (benchmarks; errors are still logged)")
     parser.set_defaults(func=run)
 
 
@@ -152,5 +154,9 @@ def run(args: argparse.Namespace) -> int:
         proxy_headers=True,
         forwarded_allow_ips=args.forwarded_allow_ips,
         log_level="info",
+        access_log=not getattr(args, "no_access_log", False),
+        # Keep-alive outlasts a participant's wait between requests under load (default 5 s):
+        # a connection closed just as the client reuses it is a failed request.
+        timeout_keep_alive=30,
     )
     return 0

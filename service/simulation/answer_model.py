@@ -162,7 +162,11 @@ def latent_dominance(features: NDArray[np.float64], scale: FeatureScale) -> floa
 
 @lru_cache(maxsize=4)
 def reference_scale(n_walkers: int = 48, seed: int = 0) -> FeatureScale:
-    """The default reference: ``n_walkers`` synthetic walkers drawn with ``seed``."""
+    """The default reference: ``n_walkers`` synthetic walkers drawn with ``seed``.
+
+    Cached (the value is frozen and depends only on the arguments): every crowd of a process,
+    one per benchmark run, would otherwise synthesise the 48 walkers again.
+    """
     rng = np.random.default_rng(seed)
     rows = np.stack(
         [

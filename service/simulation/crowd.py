@@ -18,9 +18,12 @@ counted by request kind and status.
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import ipaddress
 import re
 import secrets
+import ssl
+import threading
 import time
 from collections import Counter
 from collections.abc import Mapping, Sequence
@@ -57,6 +60,14 @@ __all__ = [
 REQUEST_KINDS = ("session", "stimulus", "answer", "complete")
 RETRY_STATUSES = frozenset({502, 503, 504})
 MAX_ATTEMPTS = 4
+# Features of a clip are computed once per content (keyed by the server's strong ETag, or a
+# hash of the body), for every crowd of the process: a clip's features never change.
+_FEATURE_CACHE_MAX = 4096
+_feature_cache: dict[tuple[str, FeatureScale], tuple[float, int, float]] = {}
+_feature_lock = threading.Lock()
+# One TLS context for every client: building one per client costs ~10 ms (loopback is plain
+# HTTP anyway, but httpx builds it eagerly).
+_SSL_CONTEXT: ssl.SSLContext | None = None
 
 
 def check_loopback_url(url: str) -> str:
@@ -224,10 +235,11 @@ class _Crowd:
 
     async def request(
         self, client: httpx.AsyncClient, kind: str, method: str, url: str, *,
-        json: Any = None, expect: tuple[int, ...],
+        json: Any = None, expect: tuple[int, ...], headers: dict[str, str] | None = None,
     ) -> httpx.Response:
         body = None if json is None else orjson.dumps(json)
-        headers = {"content-type": "application/json"} if body is not None else None
+        if body is not None:
+            headers = {**(headers or {}), "content-type": "application/json"}
         for attempt in range(MAX_ATTEMPTS):
             started = time.perf_counter()
             try:
@@ -248,18 +260,42 @@ class _Crowd:
         raise _UnexpectedStatus(kind, "exhausted")  # not reached: the loop returns or raises
 
     async def stimulus(self, client: httpx.AsyncClient, url: str) -> tuple[float, int, float]:
-        """(latent dominance, frames, fps) of the clip at ``url``, downloading as configured."""
+        """(latent dominance, frames, fps) of the clip at ``url``, downloading as configured.
+
+        Every participant downloads (``stimulus_fetch="participant"``), as each browser does,
+        but the clip is parsed and its features computed once per content (``_features``).
+        """
         if self.config.stimulus_fetch == "participant" or url not in self.dominance:
-            response = await self.request(client, "stimulus", "GET", url, expect=(200,))
-            # No await between this check and the store: one participant computes each clip.
+            # Identity: the server sends its cached bytes either way; gunzip would be client CPU
+            # taken from the server it shares the cores with.
+            response = await self.request(client, "stimulus", "GET", url, expect=(200,),
+                                          headers={"accept-encoding": "identity"})
             if url not in self.dominance:
-                payload = orjson.loads(response.content)
-                frames = payload.get("frames", payload.get("joints"))
-                gait = Gait(frames=np.asarray(frames, dtype=np.float64), fps=float(payload["fps"]))
-                self.dominance[url] = latent_dominance(compute_features(gait), self.scale)
-                self.durations[url] = (gait.frames.shape[0], gait.fps)
+                d, n_frames, fps = self._features(response)
+                self.dominance[url] = d
+                self.durations[url] = (n_frames, fps)
         n, fps = self.durations[url]
         return self.dominance[url], n, fps
+
+    def _features(self, response: httpx.Response) -> tuple[float, int, float]:
+        tag = response.headers.get("etag")
+        if not tag or tag.startswith("W/"):
+            tag = hashlib.blake2b(response.content, digest_size=16).hexdigest()
+        key = (tag, self.scale)
+        with _feature_lock:
+            found = _feature_cache.get(key)
+        if found is not None:
+            return found
+        payload = orjson.loads(response.content)
+        frames = payload.get("frames", payload.get("joints"))
+        gait = Gait(frames=np.asarray(frames, dtype=np.float64), fps=float(payload["fps"]))
+        value = (latent_dominance(compute_features(gait), self.scale), gait.frames.shape[0],
+                 gait.fps)
+        with _feature_lock:
+            if len(_feature_cache) >= _FEATURE_CACHE_MAX:
+                _feature_cache.clear()
+            _feature_cache[key] = value
+        return value
 
     async def participant(self, client: httpx.AsyncClient, index: int) -> None:
         config = self.config
@@ -279,7 +315,7 @@ class _Crowd:
             json=sign_up, expect=(200, 201),
         )
         self.report.sessions_started += 1
-        session = response.json()
+        session = orjson.loads(response.content)
         token = session["token"]
         bias = participant_bias(rng, config.model)
         for trial in session["trials"]:
@@ -310,12 +346,16 @@ class _Crowd:
             json={}, expect=(200,),
         )
         self.report.sessions_completed += 1
-        self.report.completion_codes[str(done.json().get("completion_code"))] += 1
+        self.report.completion_codes[str(orjson.loads(done.content).get("completion_code"))] += 1
 
     async def run(self) -> CrowdReport:
         config = self.config
-        limits = httpx.Limits(max_connections=config.concurrency * 2,
-                              max_keepalive_connections=config.concurrency * 2)
+        # One client per worker, each with one keep-alive HTTP/1.1 connection per server: a
+        # worker runs one participant at a time, and httpcore's pool scans every connection on
+        # every request (one shared pool of 2 x concurrency cost more CPU than the requests).
+        per_url = len(config.urls)
+        limits = httpx.Limits(max_connections=per_url, max_keepalive_connections=per_url,
+                              keepalive_expiry=30.0)
         queue: asyncio.Queue[int] = asyncio.Queue()
         for index in range(config.participants):
             queue.put_nowait(index)
@@ -340,13 +380,25 @@ class _Crowd:
                 except (KeyError, TypeError, ValueError, orjson.JSONDecodeError) as exc:
                     self.report.failures[f"malformed:{type(exc).__name__}"] += 1
 
-        async with httpx.AsyncClient(timeout=config.timeout_s, limits=limits) as client:
-            workers = [worker(client) for _ in range(min(config.concurrency, config.participants))]
-            await asyncio.gather(*workers)
+        async def client_worker() -> None:
+            async with httpx.AsyncClient(timeout=config.timeout_s, limits=limits,
+                                         verify=_ssl_context()) as client:
+                await worker(client)
+
+        await asyncio.gather(
+            *(client_worker() for _ in range(min(config.concurrency, config.participants)))
+        )
         self.report.seconds = time.perf_counter() - started
         self.report.dominance = dict(self.dominance)
         self.report.run_id = config.run_id
         return self.report
+
+
+def _ssl_context() -> ssl.SSLContext:
+    global _SSL_CONTEXT
+    if _SSL_CONTEXT is None:
+        _SSL_CONTEXT = ssl.create_default_context()
+    return _SSL_CONTEXT
 
 
 async def run_crowd(config: CrowdConfig, *, scale: FeatureScale | None = None) -> CrowdReport:

@@ -40,6 +40,7 @@ class LocalServer:
         demo: bool = True,
         extra_env: dict[str, str] | None = None,
         startup_timeout_s: float = 120.0,
+        access_log: bool = True,
     ) -> None:
         self.database_url = database_url
         self.data_dir = Path(data_dir)
@@ -47,6 +48,7 @@ class LocalServer:
         self.demo = demo
         self.extra_env = dict(extra_env or {})
         self.startup_timeout_s = startup_timeout_s
+        self.access_log = access_log
         self.process: subprocess.Popen[bytes] | None = None
         self.log_path = self.data_dir / f"server-{self.port}.log"
 
@@ -66,6 +68,8 @@ class LocalServer:
                    "--port", str(self.port)]
         if not self.demo:
             command.append("--no-demo")
+        if not self.access_log:
+            command.append("--no-access-log")
         with self.log_path.open("wb") as log:
             self.process = subprocess.Popen(
                 command, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -105,6 +109,16 @@ class LocalServer:
         # Fields after the parenthesised command name; utime and stime are the 12th and 13th.
         fields = stat.rsplit(")", 1)[1].split()
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def loaded_libraries(self) -> set[str]:
+        """Which of uvloop and httptools the server process has loaded (Linux ``/proc``)."""
+        if self.process is None:
+            return set()
+        try:
+            maps = Path(f"/proc/{self.process.pid}/maps").read_text()
+        except (FileNotFoundError, PermissionError):
+            return set()
+        return {name for name in ("uvloop", "httptools") if name in maps}
 
     def log(self) -> str:
         try:
