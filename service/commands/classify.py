@@ -148,6 +148,10 @@ def _write(out: IO[str], fmt: str, answers: list[dict[str, Any]]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     answers = classify_rows(list(args.paths), args)
+    if args.format == "csv":  # the JSON answers carry them; a CSV row has no room for a list
+        for answer in answers:
+            for warning in answer["warnings"]:
+                print(f"demeanor classify: warning: {answer['file']}: {warning}", file=sys.stderr)
     if args.output is None:
         _write(sys.stdout, args.format, answers)
         sys.stdout.flush()

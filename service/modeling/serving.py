@@ -19,7 +19,9 @@ import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.core.classifier.extrapolation import EXTRAPOLATION_LIMIT, range_warnings
 from service.core.classifier.labels import LEVEL3_OF_LEVEL5, LEVELS5
+from service.core.classifier.scaling import scaled_extent
 from service.core.classifier.serialization import ModelFormatError, from_bytes, to_bytes
 from service.core.gait import Gait
 from service.core.gait.features import FEATURE_NAMES, FEATURE_VERSION, compute_features_many
@@ -86,6 +88,7 @@ class LoadedModel:
         probabilities for all five levels (0 for a level absent from the training labels),
         ``level3`` the three-level SVM's decision (trained on the three-level labels, as the
         paper evaluates it) and ``score`` the continuous dominance estimate in [-1, 1].
+        ``warnings`` names each feature far outside the training range (``range_warnings``).
         """
         features = np.atleast_2d(features)
         if not np.isfinite(features).all():
@@ -116,9 +119,29 @@ class LoadedModel:
                         for name in LEVELS5
                     },
                     "score": float(scores[i]),
+                    "warnings": [],
                 }
             )
+        self._add_range_warnings(features, answers)
         return answers
+
+    def _add_range_warnings(
+        self, features: NDArray[np.float64], answers: list[dict[str, Any]]
+    ) -> None:
+        """Policy for a gait outside the training range (paper mode, no clipping): it is still
+        classified, and each feature whose scaled value lies beyond +-EXTRAPOLATION_LIMIT (a
+        quarter of the range past its nearer end) is named in the answer's ``warnings``, the
+        farthest first: far outside, the RBF kernel fades and the answer rests on the SVMs'
+        intercepts. Both SVMs share the training features, so the five-level one's range is
+        the range."""
+        # One vectorised pass decides; only the rare flagged gaits are worded.
+        extent = scaled_extent(self.level5.scaler_, features)
+        flagged = np.flatnonzero((extent > EXTRAPOLATION_LIMIT).any(axis=1))
+        if flagged.size == 0:
+            return
+        worded = range_warnings(self.level5, features[flagged], FEATURE_NAMES)
+        for row, lines in zip(flagged.tolist(), worded, strict=True):
+            answers[row]["warnings"] = lines
 
     def classify(self, gaits: list[Gait]) -> list[dict[str, Any]]:
         """Full /classify answers (with ``model``) for each gait, in order.

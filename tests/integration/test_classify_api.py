@@ -58,7 +58,9 @@ def test_answer_has_the_interface_shape_and_matches_the_model(
     response = served.post("/classify", json=body)
     assert response.status_code == 200, response.text
     answer = response.json()
-    assert set(answer) == {"level", "level3", "probabilities", "score", "model"}
+    # INTERFACES.md's answer, plus the additive range warnings (a list of strings).
+    assert set(answer) == {"level", "level3", "probabilities", "score", "model", "warnings"}
+    assert isinstance(answer["warnings"], list)
     assert answer["level"] in LEVELS5 and answer["level3"] in {"S", "N", "D"}
     assert list(answer["probabilities"]) == ["HS", "S", "N", "D", "HD"]
     assert sum(answer["probabilities"].values()) == pytest.approx(1.0)

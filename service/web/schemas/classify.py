@@ -6,6 +6,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
+from service.core.classifier.extrapolation import EXTRAPOLATION_LIMIT
 from service.core.gait import JOINT_NAMES, MAX_FPS, MIN_FPS, N_JOINTS
 from service.modeling.gait_minimum import CLASSIFY_MINIMUM
 from service.modeling.gait_payload import MAX_BATCH, UNIT_FACTORS
@@ -45,6 +46,13 @@ class ClassifyAnswer(BaseModel):
     probabilities: Probabilities = Field(description="Per level, summing to 1")
     score: float = Field(description="Continuous dominance estimate r in [-1, 1]")
     model: ModelInfo
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="Features far outside the training range (scaled beyond "
+        f"+-{EXTRAPOLATION_LIMIT:g} where the range scales to [-1, 1]), farthest first; the "
+        "answer is still given but rests less on the training data. Empty for a gait like the "
+        "training gaits.",
+    )
     id: str | None = Field(default=None, description="The gait's id, when the batch gave one")
     file: str | None = Field(default=None, description="The uploaded file's name (multipart)")
 
