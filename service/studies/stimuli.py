@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 import orjson
-from sqlalchemy import select
+from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 
 from service.core.gait.gait import JOINT_NAMES
@@ -143,6 +143,14 @@ def stimulus_payload(session: Session, stimulus_id: int) -> dict[str, Any]:
     }
 
 
+# Built once: the per-request check of a cached clip (its study's status and the cache key).
+_STATUS = (
+    select(Study.status, Study.slug, Study.created_at, Stimulus.gait_id)
+    .join(Study, Study.id == Stimulus.study_id)
+    .where(Stimulus.id == bindparam("stimulus_id"))
+)
+
+
 def _etag(data: bytes, suffix: str = "") -> str:
     return f'"{hashlib.blake2b(data, digest_size=16).hexdigest()}{suffix}"'
 
@@ -163,11 +171,7 @@ def stimulus_body(
     Always checks the study's status first (404 unless open or paused).
     """
     cache = stimulus_cache if cache is None else cache
-    row = session.execute(
-        select(Study.status, Study.slug, Study.created_at, Stimulus.gait_id)
-        .join(Study, Study.id == Stimulus.study_id)
-        .where(Stimulus.id == stimulus_id)
-    ).one_or_none()
+    row = session.execute(_STATUS, {"stimulus_id": stimulus_id}).one_or_none()
     if row is None:
         raise NotFound(f"no stimulus with id {stimulus_id}")
     status, slug, created_at, gait_id = row
