@@ -84,7 +84,7 @@ def _install_sqlite_hooks(engine: Engine) -> None:
             if not write_lock.acquire(timeout=WRITE_LOCK_WAIT_S):
                 raise WriteLockTimeout(
                     f"the SQLite write lock of this process stayed taken for "
-                    f"{WRITE_LOCK_WAIT_S:.0f} s (the server is saturated); try again"
+                    f"{WRITE_LOCK_WAIT_S:g} s (the server is saturated); try again"
                 )
             holders.add(id(connection.connection.dbapi_connection))
             try:
