@@ -14,9 +14,9 @@ import json
 from typing import Any
 
 from service.simulation.answer_model import CrowdModel
-from service.simulation.crowd import CrowdConfig, CrowdReport, run_crowd
+from service.simulation.crowd import CrowdConfig, CrowdReport, check_loopback_url, run_crowd
 
-__all__ = ["format_summary", "register", "run"]
+__all__ = ["check_study", "format_summary", "register", "run"]
 
 
 def register(subparsers: Any) -> None:
@@ -68,7 +68,40 @@ def format_summary(report: CrowdReport) -> str:
     return "\n".join(lines)
 
 
+def check_study(urls: list[str], slug: str, *, timeout_s: float = 10.0) -> None:
+    """Ask each server for the study before any participant starts (``GET
+    /api/v1/studies/{slug}``): a ``ValueError`` in one line (exit 2) when a server cannot be
+    reached, does not show the study (unknown or draft: the server's own message) or shows it
+    but takes no participants (paused, closed)."""
+    from urllib.parse import quote
+
+    import httpx
+
+    for url in urls:
+        base = check_loopback_url(url)
+        try:
+            response = httpx.get(f"{base}/api/v1/studies/{quote(slug, safe='')}", timeout=timeout_s)
+        except httpx.HTTPError as exc:
+            raise ValueError(f"cannot reach {base}: {exc or type(exc).__name__}") from exc
+        try:
+            body = response.json()
+        except ValueError:
+            body = None
+        if response.status_code != 200:
+            detail = body.get("detail") if isinstance(body, dict) else None
+            if not isinstance(detail, str):
+                detail = f"{base} answered HTTP {response.status_code}"
+            raise ValueError(f"study {slug!r}: {detail}")
+        status = body.get("status") if isinstance(body, dict) else None
+        if status != "open":
+            raise ValueError(
+                f"study {slug!r} is {status} at {base}; it takes new participants only while open"
+            )
+
+
 def run(args: argparse.Namespace) -> int:
+    # A missing or closed study would only show as one failure per participant.
+    check_study(list(args.url), args.study)
     model = CrowdModel(sd_bias=args.sd_bias, sd_noise=args.sd_noise, attention_p=args.attention_p)
     config = CrowdConfig(
         urls=tuple(args.url),

@@ -132,8 +132,12 @@ def test_cli_fails_visibly_for_an_unknown_study(
 ) -> None:
     code = main(["simulate", "--url", server.url, "--study", "no-such-study",
                  "--participants", "2"])
-    assert code == 1
-    assert "session:404 x2" in capsys.readouterr().out
+    assert code == 2  # QA 11: the study is checked first, no participant runs
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == (
+        "demeanor simulate: error: study 'no-such-study': no study with slug 'no-such-study'\n"
+    )
 
 
 def test_a_time_bound_stops_the_crowd(server: LocalServer) -> None:
