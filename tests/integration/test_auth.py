@@ -250,3 +250,16 @@ def test_a_deleted_account_loses_its_session_and_tokens(client: Any) -> None:
     assert client.get("/admin", follow_redirects=False).status_code == 303
     response = client.get(PROTECTED_JSON, headers={"Authorization": f"Bearer {token}"})
     assert response.status_code == 401
+
+
+def test_a_control_character_in_the_login_email_is_refused_on_the_page(client: Any) -> None:
+    csrf = _csrf(client.get("/admin/login").text)
+    response = client.post(
+        "/admin/login",
+        data={"email": "a\x00b@example.org", "password": PASSWORD, "csrf_token": csrf},
+        follow_redirects=False,
+    )
+    assert response.status_code == 400
+    assert response.headers["content-type"].startswith("text/html")
+    assert "contains a control character" in response.text
+    assert "\x00" not in response.text

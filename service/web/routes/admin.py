@@ -27,6 +27,7 @@ from service.db.repositories.accounts import study_progress
 from service.errors import NotFound
 from service.web.auth import csrf_token, require_csrf, require_researcher, sign_in, sign_out
 from service.web.deps import DbSession
+from service.web.schemas.text import control_character_reason
 from service.web.templating import get_templates
 
 __all__ = ["EXPORT_KINDS", "protected", "public", "router"]
@@ -85,6 +86,12 @@ def login(
     password: Annotated[str, Form(max_length=1024)],
     next: Annotated[str, Form(max_length=2000)] = "/admin",
 ) -> Response:
+    if control_character_reason(email) is not None:
+        # Refused before any lookup: PostgreSQL cannot even compare text holding a NUL.
+        return _login_page(
+            request, status_code=400, next_=next,
+            error="The e-mail address contains a control character.",
+        )
     throttle = _throttle(request)
     email_key = "email:" + email.strip().lower()
     keys = (email_key, "client:" + (request.client.host if request.client else "unknown"))
