@@ -123,6 +123,10 @@ class Stimulus(Base):
         UniqueConstraint("study_id", "gait_id"),
         CheckConstraint("n_allocated >= 0", name="n_allocated_nonnegative"),
         CheckConstraint("fps > 0", name="fps_positive"),
+        # Covers every sign-up's read of the allocation counters (P, revision 0004): without
+        # it SQLite walks each row's frames blob (overflow pages) to reach n_allocated, 34 ms
+        # per sign-up for the demo's 179 gaits.
+        Index("ix_stimulus_allocation", "study_id", "id", "dataset_id", "n_allocated"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
