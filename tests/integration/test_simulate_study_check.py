@@ -63,10 +63,11 @@ def _simulate(url: str, slug: str, capsys: pytest.CaptureFixture[str]) -> tuple[
 def test_an_unknown_study_is_one_line_with_the_servers_message(
     url: str, factory: sessionmaker[Session], capsys: pytest.CaptureFixture[str]
 ) -> None:
+    before = _participants(factory)  # the database is shared by the whole test session
     code, out, err = _simulate(url, "nope", capsys)
     assert (code, out) == (2, "")
     assert err == "demeanor simulate: error: study 'nope': no study with slug 'nope'\n"
-    assert _participants(factory) == 0
+    assert _participants(factory) == before
 
 
 def test_a_draft_study_is_not_shown_by_the_server(
