@@ -2,12 +2,13 @@
 
 Two paths give the same result.
 
-* Fast path, for a single gait written compactly (no whitespace inside the joints array, as
-  orjson, ``JSON.stringify`` and most clients write it): the bytes of the ``joints`` value are
-  checked in C-speed bytes operations (its bracket-and-comma skeleton must be exactly that of a
-  T x 16 x 3 array, its numbers must follow JSON's number grammar) and read by numpy's float
-  parser in one call; the rest of the body, with the array cut out, is parsed by orjson. About
-  four times cheaper than building 14,000 Python floats.
+* Fast path, for a single gait: the ``joints`` value is read by one compiled pass
+  (``service.modeling.joint_scanner``) that checks its T x 16 x 3 structure and JSON's number
+  grammar and converts each number exactly (Clinger's fast path, ``float()`` for the few
+  numbers outside it); the rest of the body, with the array cut out, is parsed by orjson. When
+  most numbers carry full float64 precision, the scanned (and so already validated) array is
+  converted by numpy's float parser in one call instead, if it is written compactly. About ten
+  times cheaper than building 14,000 Python floats.
 * General path: orjson parses the body and one ``numpy.array`` call converts the joints.
 
 Either way the shape, finiteness, frame-count and fps checks are
@@ -42,6 +43,7 @@ from service.core.gait import (
     GaitValidationError,
     validate_frames,
 )
+from service.modeling.joint_scanner import scan_joints
 
 __all__ = [
     "MAX_BATCH",
@@ -87,6 +89,11 @@ def parse_classify_body(body: bytes) -> ParsedBody:
         obj, joints = fast
         gait = gait_from_payload(obj, joints_array=joints)
         return ParsedBody(gaits=[gait], batch=False, ids=[_optional_id(obj)])
+    return _parse_general(body)
+
+
+def _parse_general(body: bytes) -> ParsedBody:
+    """``parse_classify_body`` without the fast path: orjson, then numpy."""
     try:
         obj = orjson.loads(body)
     except orjson.JSONDecodeError as exc:
@@ -206,6 +213,21 @@ def _fast_single_gait(body: bytes) -> tuple[dict[str, Any], NDArray[np.float64]]
     if body[colon : colon + 1] != b":":
         return None
     start = len(body) - len(body[colon + 1 :].lstrip(_WHITESPACE))
+    scanned = scan_joints(body, start)
+    if scanned is None:
+        return None  # not a T x 16 x 3 array of JSON numbers: the general path says why
+    if scanned.frames is not None:
+        if body.find(_JOINTS_KEY, scanned.end) >= 0:
+            return None  # a second "joints" (in a string?) would make the cut ambiguous
+        try:
+            obj = orjson.loads(body[:start] + _PLACEHOLDER + body[scanned.end :])
+        except orjson.JSONDecodeError:
+            return None
+        joints = obj.get("joints") if isinstance(obj, dict) else None
+        if type(joints) is not int or joints != 0:
+            return None
+        return obj, scanned.frames
+    # Full-precision numbers, already checked by the scan: numpy's parser converts them.
     end = body.find(b"]]]", start)
     if body[start : start + 3] != b"[[[" or end < 0:
         return None
@@ -239,9 +261,7 @@ def _json_number_grammar(text: NDArray[np.uint8]) -> bool:
     if not dots.size:
         return True
     before, after = text[dots - 1], text[dots + 1]
-    return bool(
-        ((before >= _ZERO) & (before <= _NINE) & (after >= _ZERO) & (after <= _NINE)).all()
-    )
+    return bool(((before >= _ZERO) & (before <= _NINE) & (after >= _ZERO) & (after <= _NINE)).all())
 
 
 def _joint_array(joints: Any, *, where: str, check_bools: bool) -> NDArray[np.float64]:

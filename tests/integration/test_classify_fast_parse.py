@@ -1,0 +1,188 @@
+"""The compiled joints scanner reads exactly what orjson and ``json`` read, and refuses the rest.
+
+References: ``json.loads`` (``float()``, correctly rounded) and orjson for the values, and the
+general path of ``parse_classify_body`` (orjson, then numpy) for the outcome of any body,
+valid or malformed: the same frames bit for bit, or the same 422 message.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import orjson
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from service.modeling.gait_payload import (
+    GaitPayloadError,
+    ParsedBody,
+    _fast_single_gait,
+    _parse_general,
+    parse_classify_body,
+)
+from service.modeling.joint_scanner import MAX_SLOW_NUMBERS, scan_joints
+
+_DIGITS = st.text("0123456789", min_size=1, max_size=24)
+_WHITESPACE = st.text(" \t\n\r", max_size=2)
+
+
+@st.composite
+def json_numbers(draw: st.DrawFn) -> str:
+    """Any text of JSON's number grammar: signs, leading zero, long digit runs, exponents."""
+    kind = draw(st.sampled_from(["grammar", "float", "short"]))
+    if kind == "float":
+        value = draw(st.floats(allow_nan=False, allow_infinity=False))
+        return draw(st.sampled_from([repr(value), orjson.dumps(value).decode()]))
+    if kind == "short":  # what clients send: a few decimals
+        return f"{draw(st.floats(-3, 3)):.{draw(st.integers(0, 8))}f}"
+    sign = draw(st.sampled_from(["", "-"]))
+    integer = draw(st.sampled_from("0123456789"))
+    if integer != "0":
+        integer += draw(st.text("0123456789", max_size=22))
+    fraction = draw(st.one_of(st.just(""), _DIGITS.map(lambda d: "." + d)))
+    exponent = draw(
+        st.one_of(
+            st.just(""),
+            st.tuples(
+                st.sampled_from("eE"),
+                st.sampled_from(["", "+", "-"]),
+                st.text("0123456789", min_size=1, max_size=4),
+            ).map("".join),
+        )
+    )
+    return sign + integer + fraction + exponent
+
+
+def _joints_text(numbers: list[str], spaces: list[str]) -> str:
+    """Frames of 16 joints of 3 numbers, with the given whitespace around every token."""
+    space = iter(spaces * (1 + 8 * len(numbers) // max(len(spaces), 1)))
+    number = iter(numbers)
+
+    def w() -> str:
+        return next(space)
+
+    frames = []
+    for _ in range(len(numbers) // 48):
+        joints = [
+            "[" + ",".join(w() + next(number) + w() for _ in range(3)) + "]" for _ in range(16)
+        ]
+        frames.append(w() + "[" + ",".join(w() + joint + w() for joint in joints) + "]" + w())
+    return "[" + ",".join(frames) + "]"
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    numbers=st.lists(json_numbers(), min_size=48, max_size=96).map(
+        lambda ns: ns[: len(ns) // 48 * 48]
+    ),
+    spaces=st.lists(_WHITESPACE, min_size=1, max_size=8),
+)
+def test_scanner_values_equal_json_and_orjson_bit_for_bit(
+    numbers: list[str], spaces: list[str]
+) -> None:
+    text = _joints_text(numbers, spaces)
+    body = ('{"fps":30,"joints":' + text + "}").encode()
+    expected = np.array(json.loads(body)["joints"], dtype=np.float64)
+    scanned = scan_joints(body, body.index(b"["))
+    if scanned is None:  # only integer literals of 19+ digits are left to the general path
+        assert any(len(n.lstrip("-")) >= 19 and n.lstrip("-").isdigit() for n in numbers)
+        assert _outcome(parse_classify_body, body) == _outcome(_parse_general, body)
+        return
+    assert body[scanned.end :] == b"}"
+    if scanned.frames is None:  # full precision: too many numbers for float() one by one
+        assert sum(len(n.lstrip("-").split("e")[0].split("E")[0]) > 15 for n in numbers) > 0
+        return
+    assert scanned.frames.shape == expected.shape
+    # Compare the bits: -0.0 must stay negative zero, and no value may be off by one ulp.
+    np.testing.assert_array_equal(scanned.frames.view(np.int64), expected.view(np.int64))
+    finite = np.isfinite(expected).all()
+    if finite:  # orjson refuses numbers that overflow to infinity
+        reference = np.array(orjson.loads(body)["joints"], dtype=np.float64)
+        np.testing.assert_array_equal(scanned.frames.view(np.int64), reference.view(np.int64))
+
+
+def _outcome(parse: object, body: bytes) -> tuple[str, object]:
+    try:
+        parsed = parse(body)  # type: ignore[operator]
+    except GaitPayloadError as exc:
+        return "error", str(exc)
+    assert isinstance(parsed, ParsedBody)
+    return "ok", [gait.frames.view(np.int64).tobytes() for gait in parsed.gaits]
+
+
+_VALID = orjson.dumps(
+    {"fps": 30, "joints": np.round(np.random.default_rng(3).normal(size=(20, 16, 3)), 4).tolist()}
+)
+_MUTATIONS = b' \n+-.eE0179,[]{}":tfnx'
+
+
+@settings(max_examples=120, deadline=None)
+@given(
+    position=st.integers(0, len(_VALID) - 1),
+    action=st.sampled_from(["insert", "replace", "delete"]),
+    byte=st.sampled_from(list(_MUTATIONS)),
+)
+def test_malformed_bodies_answer_what_the_general_path_answers(
+    position: int, action: str, byte: int
+) -> None:
+    if action == "insert":
+        body = _VALID[:position] + bytes([byte]) + _VALID[position:]
+    elif action == "replace":
+        body = _VALID[:position] + bytes([byte]) + _VALID[position + 1 :]
+    else:
+        body = _VALID[:position] + _VALID[position + 1 :]
+    assert _outcome(parse_classify_body, body) == _outcome(_parse_general, body)
+
+
+@pytest.mark.parametrize(
+    ("number", "expected"),
+    [
+        (b"-0", 0.0),  # the integer 0 for json and orjson
+        (b"-0.0", -0.0),
+        (b"-0.0e-999", -0.0),
+        (b"0e999", 0.0),
+        (b"9007199254740993", 9007199254740992.0),  # 2**53 + 1 rounds to even
+        (b"0.1", 0.1),
+        (b"1e22", 1e22),
+        (b"1e23", 1e23),  # 10**23 is not exact: float() converts it
+        (b"2.2250738585072011e-308", 2.2250738585072011e-308),
+        # exactly halfway between 1 and the next float: ties to even; one digit more rounds up
+        (b"1.00000000000000011102230246251565404236316680908203125", 1.0),
+        (b"1.00000000000000011102230246251565404236316680908203126", 1.0000000000000002),
+    ],
+)
+def test_edge_numbers(number: bytes, expected: float) -> None:
+    joints = b"[[" + b",".join([b"[" + b",".join([number] * 3) + b"]"] * 16) + b"]]"
+    scanned = scan_joints(joints, 0)
+    assert scanned is not None and scanned.frames is not None
+    assert scanned.end == len(joints)
+    want = np.full((1, 16, 3), expected)
+    np.testing.assert_array_equal(scanned.frames.view(np.int64), want.view(np.int64))
+
+
+def test_full_precision_body_is_converted_whole_and_exactly() -> None:
+    frames = np.random.default_rng(4).normal(size=(40, 16, 3))  # 17 significant digits
+    body = orjson.dumps({"fps": 30, "joints": frames.tolist()})
+    scanned = scan_joints(body, body.index(b"[[["))
+    assert scanned is not None and scanned.frames is None  # more than MAX_SLOW_NUMBERS
+    assert frames.size > MAX_SLOW_NUMBERS
+    (gait,) = parse_classify_body(body).gaits
+    np.testing.assert_array_equal(gait.frames, frames)
+
+
+def test_whitespace_inside_the_joints_takes_the_fast_path() -> None:
+    frames = np.round(np.random.default_rng(5).normal(size=(20, 16, 3)), 3)
+    body = json.dumps({"fps": 30, "joints": frames.tolist()}, indent=1).encode()
+    fast = _fast_single_gait(body)
+    assert fast is not None
+    np.testing.assert_array_equal(fast[1], frames)
+
+
+@pytest.mark.parametrize(
+    "joints",
+    [b"[]", b"[[]]", b"[[[1,2,3]]]", b"[[[1,2,3,4]" + b",[1,2,3]" * 15 + b"]]", b"[[[1,2"],
+)
+def test_irregular_arrays_are_left_to_the_general_path(joints: bytes) -> None:
+    assert scan_joints(joints, 0) is None
