@@ -259,4 +259,3 @@ class ActiveModelCache:
             if self._model is None:
                 raise ServiceUnavailable(NO_MODEL_DETAIL)
             return self._model
-

@@ -120,3 +120,13 @@ def test_the_cli_refuses_a_short_file(
         assert "classifying needs at least 15 frames at 30 fps" in captured.err
     finally:
         get_settings.cache_clear()
+
+
+def test_openapi_states_the_minimum(served: TestClient) -> None:
+    schema = served.get("/openapi.json").json()
+    body = schema["paths"]["/classify"]["post"]["requestBody"]["content"]["application/json"]
+    joints = body["schema"]["oneOf"][0]["properties"]["joints"]
+    assert joints["minItems"] == 4
+    assert "at least 4 frames and 0.5 s (max(4, ceil(0.5 x fps)) frames)" in joints["description"]
+    answers = schema["paths"]["/classify"]["post"]["responses"]["422"]["description"]
+    assert "too short to classify (it needs at least 4 frames and 0.5 s)" in answers

@@ -157,10 +157,10 @@ _RESPONSES: dict[int | str, dict[str, Any]] = {
     },
     413: {"description": "The body is over the size limit (`DEMEANOR_MAX_BODY_BYTES`)"},
     422: {
-        "description": "A malformed gait, or one shorter than "
-        f"{CLASSIFY_MINIMUM.describe()}; `detail` names the field and the reason"
+        "description": "A malformed gait, or one too short to classify (it needs "
+        f"{CLASSIFY_MINIMUM.describe()}); `detail` names the field and the reason"
     },
-    503: {"description": f"No model is active: `{{\"detail\": \"{NO_MODEL_DETAIL}\"}}`"},
+    503: {"description": f'No model is active: `{{"detail": "{NO_MODEL_DETAIL}"}}`'},
 }
 
 
@@ -220,4 +220,3 @@ async def echo_size(request: Request) -> Response:
     """
     body = await request.body()
     return _json({"bytes": len(body)})
-
