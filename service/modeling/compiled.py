@@ -15,6 +15,11 @@ once and evaluates the same formulas directly:
   for the decision function, whose tempered softmax is ``predict_proba``;
 * the SVR of the score, K a + b, clipped to [-1, 1].
 
+The pair is fitted on the same features, so its scalers and gammas agree: one kernel against
+the stacked support vectors of the five-level SVC, its SVR and the three-level SVC serves all
+three, and each SVC's one-versus-one decisions are one product with a (SV, pairs) matrix of its
+dual coefficients.
+
 Because this restates another module's internals, ``compile_model`` checks the compiled model
 against the estimators themselves on probe points spanning the training range, and returns
 None (serving then calls the estimators) if any prediction differs or any value is off by more
@@ -29,7 +34,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import softmax
 
 __all__ = ["CompiledModel", "compile_model"]
 
@@ -82,9 +86,10 @@ class _Classifier:
     scaler: _Scaler
     rbf: _Rbf
     classes: NDArray[Any]
-    dual: NDArray[np.float64]
     intercept: NDArray[np.float64]
-    starts: NDArray[np.intp]
+    weights: NDArray[np.float64]
+    first: NDArray[np.float64]
+    second: NDArray[np.float64]
     temperature: float
     regressor: tuple[_Scaler, _Rbf, NDArray[np.float64], float] | None
     centres: NDArray[np.float64] | None
@@ -107,40 +112,52 @@ class _Classifier:
             table = _LEVEL_CENTRES3 if set(labels) <= set(_LEVEL_CENTRES3) else _LEVEL_CENTRES5
             if set(labels) <= set(table):
                 centres = np.array([table[label] for label in labels], dtype=np.float64)
+        dual = np.asarray(svc.dual_coef_, np.float64)
+        starts = np.concatenate([[0], np.cumsum(svc.n_support_)]).astype(np.intp)
+        n_classes = len(labels)
+        n_pairs = n_classes * (n_classes - 1) // 2
+        weights = np.zeros((dual.shape[1], n_pairs))
+        first = np.zeros((n_pairs, n_classes))
+        second = np.zeros((n_pairs, n_classes))
+        k = 0
+        for i in range(n_classes):
+            own = slice(starts[i], starts[i + 1])
+            for j in range(i + 1, n_classes):
+                other = slice(starts[j], starts[j + 1])
+                weights[own, k] = dual[j - 1, own]
+                weights[other, k] = dual[i, other]
+                first[k, i] = second[k, j] = 1.0
+                k += 1
         return cls(
             scaler=_Scaler.of(estimator.scaler_),
             rbf=_Rbf.of(svc.support_vectors_, svc._gamma),
             classes=np.asarray(svc.classes_),
-            dual=np.asarray(svc.dual_coef_, np.float64),
             intercept=np.asarray(svc.intercept_, np.float64),
-            starts=np.concatenate([[0], np.cumsum(svc.n_support_)]).astype(np.intp),
+            weights=weights,
+            first=first,
+            second=second,
             temperature=float(estimator.temperature_),
             regressor=regressor,
             centres=centres,
         )
 
-    def _pairs(self, kernel: NDArray[np.float64]) -> NDArray[np.float64]:
-        n_classes = self.classes.size
-        out = np.empty((kernel.shape[0], n_classes * (n_classes - 1) // 2))
-        k = 0
-        for i in range(n_classes):
-            own = slice(self.starts[i], self.starts[i + 1])
-            for j in range(i + 1, n_classes):
-                other = slice(self.starts[j], self.starts[j + 1])
-                out[:, k] = (
-                    kernel[:, own] @ self.dual[j - 1, own]
-                    + kernel[:, other] @ self.dual[i, other]
-                    + self.intercept[k]
-                )
-                k += 1
-        return out
-
     def evaluate(
-        self, features: NDArray[np.float64]
+        self,
+        features: NDArray[np.float64],
+        kernel: NDArray[np.float64] | None = None,
+        regressor_kernel: NDArray[np.float64] | None = None,
+        *,
+        with_score: bool = True,
     ) -> tuple[NDArray[Any], NDArray[np.float64], NDArray[np.float64] | None]:
-        """(predicted labels, probabilities in ``classes`` order, score estimate or None)."""
-        scaled = self.scaler(features)
-        pairs = self._pairs(self.rbf.kernel(scaled))
+        """(predicted labels, probabilities in ``classes`` order, score estimate or None).
+
+        ``kernel`` (``regressor_kernel``) is K against the classifier's (the regressor's)
+        support vectors when the caller already computed it.
+        """
+        if kernel is None:
+            kernel = self.rbf.kernel(self.scaler(features))
+        # d_ij for every pair at once: the dual coefficients laid out as one (SV, pairs) matrix.
+        pairs = kernel @ self.weights + self.intercept
         n_classes = self.classes.size
         if n_classes == 2:
             predicted = self.classes[(pairs[:, 0] > 0).astype(np.intp)]
@@ -148,31 +165,65 @@ class _Classifier:
             decision = np.column_stack([-half, half])
         else:
             # libsvm's vote gives a tie (d_ij = 0) to j; scikit-learn's ovr transform to i.
-            votes = np.zeros((features.shape[0], n_classes))
-            ovr_votes = np.zeros((features.shape[0], n_classes))
-            sums = np.zeros((features.shape[0], n_classes))
-            k = 0
-            for i in range(n_classes):
-                for j in range(i + 1, n_classes):
-                    positive = pairs[:, k] > 0
-                    votes[:, i] += positive
-                    votes[:, j] += ~positive
-                    nonnegative = pairs[:, k] >= 0
-                    ovr_votes[:, i] += nonnegative
-                    ovr_votes[:, j] += ~nonnegative
-                    sums[:, i] += pairs[:, k]
-                    sums[:, j] -= pairs[:, k]
-                    k += 1
+            # first/second: (pairs, classes) indicators of i and j; vote counts are exact.
+            positive = (pairs > 0).astype(np.float64)
+            nonnegative = (pairs >= 0).astype(np.float64)
+            votes = positive @ self.first + (1.0 - positive) @ self.second
+            ovr_votes = nonnegative @ self.first + (1.0 - nonnegative) @ self.second
+            sums = pairs @ (self.first - self.second)
             predicted = self.classes[np.argmax(votes, axis=1)]
             decision = ovr_votes + sums / (3.0 * (np.abs(sums) + 1.0))
-        proba: NDArray[np.float64] = softmax(decision / self.temperature, axis=1)
+        # scipy.special.softmax's arithmetic, without its array-namespace dispatch.
+        tempered = decision / self.temperature
+        shifted = np.exp(tempered - tempered.max(axis=1, keepdims=True))
+        proba: NDArray[np.float64] = shifted / shifted.sum(axis=1, keepdims=True)
         score = None
-        if self.regressor is not None:
+        if not with_score:
+            pass
+        elif self.regressor is not None:
             scaler, rbf, dual, intercept = self.regressor
-            score = np.clip(rbf.kernel(scaler(features)) @ dual + intercept, -1.0, 1.0)
+            if regressor_kernel is None:
+                regressor_kernel = rbf.kernel(scaler(features))
+            score = np.clip(regressor_kernel @ dual + intercept, -1.0, 1.0)
         elif self.centres is not None:
             score = proba @ self.centres
         return predicted, proba, score
+
+
+@dataclass(frozen=True, eq=False)
+class _SharedKernel:
+    """One kernel evaluation for every SVM of the pair: they are fitted on the same features,
+    so their scalers and gammas agree, and K against the stacked support vectors is sliced
+    into each model's K (instead of three scalings, three products and three exponentials)."""
+
+    scaler: _Scaler
+    rbf: _Rbf
+    cuts: tuple[int, ...]
+
+    @classmethod
+    def of(cls, level5: _Classifier, level3: _Classifier | None) -> _SharedKernel | None:
+        rbfs = [level5.rbf]
+        scalers = [level5.scaler]
+        if level5.regressor is not None:
+            scalers.append(level5.regressor[0])
+            rbfs.append(level5.regressor[1])
+        if level3 is not None:  # only its levels are served, never its score
+            scalers.append(level3.scaler)
+            rbfs.append(level3.rbf)
+        same = all(
+            np.array_equal(s.scale, scalers[0].scale)
+            and np.array_equal(s.offset, scalers[0].offset)
+            for s in scalers
+        ) and all(r.gamma == rbfs[0].gamma for r in rbfs)
+        if not same:
+            return None
+        support = np.vstack([r.support for r in rbfs])
+        cuts = tuple(np.cumsum([0] + [r.support.shape[0] for r in rbfs]).tolist())
+        return cls(scalers[0], _Rbf.of(support, rbfs[0].gamma), cuts)
+
+    def kernels(self, features: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+        kernel = self.rbf.kernel(self.scaler(features))
+        return [kernel[:, a:b] for a, b in zip(self.cuts[:-1], self.cuts[1:], strict=True)]
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,15 +232,30 @@ class CompiledModel:
 
     level5: _Classifier
     level3: _Classifier | None
+    shared: _SharedKernel | None = None
+
+    @classmethod
+    def of(cls, level5: _Classifier, level3: _Classifier | None) -> CompiledModel:
+        return cls(level5, level3, _SharedKernel.of(level5, level3))
 
     def evaluate(
         self, features: NDArray[np.float64]
     ) -> tuple[NDArray[Any], NDArray[np.float64], NDArray[np.float64], NDArray[Any] | None]:
         """(levels, probabilities in ``level5.classes`` order, scores, three-level levels)."""
-        levels, proba, score = self.level5.evaluate(features)
+        kernel5: NDArray[np.float64] | None = None
+        kernel_score: NDArray[np.float64] | None = None
+        kernel3: NDArray[np.float64] | None = None
+        if self.shared is not None:
+            kernels = self.shared.kernels(features)
+            kernel5 = kernels.pop(0)
+            kernel_score = kernels.pop(0) if self.level5.regressor is not None else None
+            kernel3 = kernels.pop(0) if self.level3 is not None else None
+        levels, proba, score = self.level5.evaluate(features, kernel5, kernel_score)
         if score is None:
             raise ValueError("the five-level classifier has no score estimate")
-        levels3 = self.level3.evaluate(features)[0] if self.level3 is not None else None
+        levels3 = None
+        if self.level3 is not None:
+            levels3 = self.level3.evaluate(features, kernel3, with_score=False)[0]
         return levels, proba, score, levels3
 
 
@@ -206,7 +272,7 @@ def _probes(estimator: Any, n: int = 64, seed: int = 0) -> NDArray[np.float64]:
 def compile_model(level5: Any, level3: Any) -> CompiledModel | None:
     """Compile the fitted pair, or None when it cannot be compiled or disagrees on probes."""
     try:
-        compiled = CompiledModel(
+        compiled = CompiledModel.of(
             _Classifier.of(level5), _Classifier.of(level3) if level3 is not None else None
         )
         probes = _probes(level5)
