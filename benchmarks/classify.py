@@ -203,12 +203,19 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, float | None]:
         "server_cpu_ms_per_request": None
         if None in cpu
         else 1000.0 * sum(c for c in cpu if c is not None) / latencies.size,
+        # This process's CPU (all client threads) per request: the clients share the two
+        # cores with the server, so a client costing as much as the floor would cap both.
+        "client_cpu_ms_per_request": 1000.0
+        * sum(run["client_cpu_s"] for run in runs)
+        / latencies.size,
     }
 
 
 def measured(pid: int, base: str, path: str, body: bytes, **kwargs: int) -> dict[str, Any]:
     before = process_cpu_s(pid)
+    client_before = time.process_time()
     run = drive(base, path, body, **kwargs)
+    run["client_cpu_s"] = time.process_time() - client_before
     after = process_cpu_s(pid)
     run["server_cpu_s"] = None if before is None or after is None else after - before
     return run
@@ -310,6 +317,7 @@ def main() -> int:
             f"{name:>18}: {figure['requests_per_s']:8.1f} req/s   p50 {figure['p50_ms']:6.2f} ms"
             f"   p99 {figure['p99_ms']:6.2f} ms   server CPU "
             + ("n/a" if cpu is None else f"{cpu:.2f} ms/request")
+            + f"   client CPU {figure['client_cpu_ms_per_request']:.2f} ms/request"
         )
     print(
         f"/classify at {100 * ratio:.1f} % of the floor's requests/s (goal: 70 %)"
