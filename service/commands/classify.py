@@ -15,6 +15,8 @@ from typing import IO, Any
 
 import numpy as np
 
+from service.commands.gait_options import add_gait_file_arguments
+
 __all__ = ["classify_rows", "register", "run"]
 
 _LEVELS = ("HS", "S", "N", "D", "HD")
@@ -26,28 +28,6 @@ CSV_COLUMNS = (
     "score",
     "model_id",
 )
-
-
-def _units(text: str) -> str | float:
-    try:
-        factor = float(text)
-    except ValueError:
-        return text
-    if not 0 < factor < float("inf"):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: a factor must be a positive, finite number of metres per unit"
-        )
-    return factor
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive, finite number")
-    return value
 
 
 def register(subparsers: Any) -> None:
@@ -62,37 +42,7 @@ def register(subparsers: Any) -> None:
     )
     parser.add_argument("paths", nargs="+", metavar="PATH", help="gait files or folders")
     parser.add_argument("--format", choices=("json", "csv"), default="json")
-    parser.add_argument(
-        "--skeleton",
-        default="auto",
-        metavar="auto|NAME",
-        help="BVH joint mapping: auto (default) or a preset name",
-    )
-    parser.add_argument(
-        "--units",
-        type=_units,
-        default="auto",
-        metavar="auto|m|cm|in|FACTOR",
-        help="source units, or metres per unit (default auto)",
-    )
-    parser.add_argument(
-        "--fps", type=_positive, default=None, help="frame rate of joint arrays without one"
-    )
-    parser.add_argument(
-        "--drop-tpose", action="store_true", help="clean-up: drop leading T-pose frames"
-    )
-    parser.add_argument(
-        "--trim-straight",
-        action="store_true",
-        help="clean-up: keep only the longest straight walking stretch",
-    )
-    parser.add_argument(
-        "--smooth",
-        type=_positive,
-        default=None,
-        metavar="SECONDS",
-        help="clean-up: smooth positions over this window",
-    )
+    add_gait_file_arguments(parser)
     parser.add_argument("-o", "--output", type=Path, default=None, help="write to FILE")
     parser.set_defaults(func=run)
 

@@ -17,6 +17,7 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from service.commands.gait_options import add_gait_file_arguments, cleanup_from_args
 from service.core.gait.cleanup import CleanupOptions, leading_calibration_frames
 from service.core.gait.features import FEATURE_NAMES, compute_features_many
 from service.core.gait.gait import Gait
@@ -24,29 +25,6 @@ from service.core.gait.loading import expand_gait_paths, load_gait
 from service.csv_safety import write_csv
 
 __all__ = ["calibration_warning", "features_rows", "register", "run"]
-
-
-def _units(text: str) -> str | float:
-    """``auto``/``m``/``cm``/``in``/... stay names; a number is metres per unit."""
-    try:
-        factor = float(text)
-    except ValueError:
-        return text
-    if not factor > 0 or factor == float("inf"):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: a factor must be a positive, finite number of metres per unit"
-        )
-    return factor
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a positive, finite number")
-    return value
 
 
 def register(subparsers: Any) -> None:
@@ -60,37 +38,7 @@ def register(subparsers: Any) -> None:
     )
     parser.add_argument("paths", nargs="+", metavar="PATH", help="gait files or folders")
     parser.add_argument("--format", choices=("json", "csv"), default="json")
-    parser.add_argument(
-        "--skeleton",
-        default="auto",
-        metavar="auto|NAME",
-        help="BVH joint mapping: auto (default) or a preset name",
-    )
-    parser.add_argument(
-        "--units",
-        type=_units,
-        default="auto",
-        metavar="auto|m|cm|in|FACTOR",
-        help="source units, or metres per unit (default auto)",
-    )
-    parser.add_argument(
-        "--fps", type=_positive, default=None, help="frame rate of joint arrays without one"
-    )
-    parser.add_argument(
-        "--drop-tpose", action="store_true", help="clean-up: drop leading T-pose frames"
-    )
-    parser.add_argument(
-        "--trim-straight",
-        action="store_true",
-        help="clean-up: keep only the longest straight walking stretch",
-    )
-    parser.add_argument(
-        "--smooth",
-        type=_positive,
-        default=None,
-        metavar="SECONDS",
-        help="clean-up: smooth positions over this window before differentiating",
-    )
+    add_gait_file_arguments(parser)
     parser.add_argument("-o", "--output", type=Path, default=None, help="write to FILE")
     parser.set_defaults(func=run)
 
@@ -150,13 +98,7 @@ def features_rows(
     files = expand_gait_paths(paths)
     if not files:
         raise ValueError(f"no gait files (.bvh .npy .json .csv) found in {', '.join(paths)}")
-    cleanup = None
-    if args.drop_tpose or args.trim_straight or args.smooth is not None:
-        cleanup = CleanupOptions(
-            drop_tpose=args.drop_tpose,
-            trim_straight=args.trim_straight,
-            smooth_window_s=args.smooth,
-        )
+    cleanup = cleanup_from_args(args)
     gaits = [_load(file, args, cleanup) for file in files]
     # Overflow is reported below, naming the file and feature, not as numpy warnings.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):

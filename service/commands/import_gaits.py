@@ -21,7 +21,10 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
+from service.commands.features import calibration_warning
+from service.commands.gait_options import add_gait_file_arguments, cleanup_from_args
 from service.config import get_settings
+from service.core.gait.cleanup import CleanupOptions
 from service.core.gait.gait import Gait
 from service.core.gait.loading import expand_gait_paths, load_gait
 from service.db.engine import make_engine, make_sessionmaker, session_scope
@@ -36,34 +39,32 @@ from service.studies.setup import (
     set_study_status,
 )
 
-__all__ = ["DEFAULT_STUDY", "import_gaits", "parse_units", "register", "resolve_study", "run"]
+__all__ = ["DEFAULT_STUDY", "import_gaits", "register", "resolve_study", "run"]
 
 DEFAULT_STUDY = "demo"
 
 
-def parse_units(text: str) -> str | float:
-    """``auto``/``m``/``cm``/``in``/... stay names; anything numeric is metres per unit."""
-    try:
-        factor = float(text)
-    except ValueError:
-        return text
-    if not factor > 0:
-        raise ValueError(f"--units {text!r}: a factor must be a positive number of metres")
-    return factor
-
-
 def _load_all(
-    paths: list[str], skeleton: str, units: str | float, fps: float | None
+    paths: list[str],
+    skeleton: str,
+    units: str | float,
+    fps: float | None,
+    cleanup: CleanupOptions | None,
 ) -> list[tuple[str, Gait]]:
     files = expand_gait_paths(paths)
     if not files:
         raise ValueError(f"no gait files (.bvh .npy .json .csv) found in {paths}")
     loaded = []
     for file in files:
-        options: dict[str, Any] = {"skeleton": skeleton, "units": units}
+        options: dict[str, Any] = {"skeleton": skeleton, "units": units, "cleanup": cleanup}
         if fps is not None and file.suffix.lower() != ".bvh":
             options["fps"] = fps
-        loaded.append((Path(file).stem, load_gait(file, **options)))
+        gait = load_gait(file, **options)
+        if cleanup is None or not cleanup.drop_tpose:
+            warning = calibration_warning(file, gait)
+            if warning is not None:
+                print(f"demeanor import: warning: {warning}", file=sys.stderr)
+        loaded.append((Path(file).stem, gait))
     return loaded
 
 
@@ -78,12 +79,13 @@ def import_gaits(
     fps: float | None = None,
     subset_size: int = DEFAULT_SUBSET_SIZE,
     open_study: bool = False,
+    cleanup: CleanupOptions | None = None,
 ) -> tuple[ImportReport, bool]:
     """Import gait files; returns the report and whether the study was created.
 
     ``study=None`` means the existing ``demo`` study (``resolve_study``).
     """
-    gaits = _load_all(paths, skeleton, units, fps)
+    gaits = _load_all(paths, skeleton, units, fps, cleanup)
     migrate(url)
     engine = make_engine(url)
     try:
@@ -124,12 +126,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--study", default=None, metavar="SLUG",
                         help=f"study slug, created as a draft when missing; may be left out "
                         f"only when the {DEFAULT_STUDY!r} study exists (then the gaits go there)")
-    parser.add_argument("--skeleton", default="auto", metavar="auto|NAME",
-                        help="BVH skeleton preset (default auto-detect)")
-    parser.add_argument("--units", default="auto", type=parse_units,
-                        metavar="auto|m|cm|in|FACTOR", help="length unit (default auto)")
-    parser.add_argument("--fps", type=float, default=None,
-                        help="frame rate of joint arrays that do not declare one")
+    add_gait_file_arguments(parser)
     parser.add_argument("--subset-size", type=int, default=DEFAULT_SUBSET_SIZE, metavar="N",
                         help=f"gaits per participant for a new dataset "
                         f"(default {DEFAULT_SUBSET_SIZE})")
@@ -149,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
         fps=args.fps,
         subset_size=args.subset_size,
         open_study=args.open_study,
+        cleanup=cleanup_from_args(args),
     )
     if created:
         state = "open" if args.open_study else "draft (pass --open to open it)"

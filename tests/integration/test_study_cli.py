@@ -129,3 +129,28 @@ def test_serve_refuses_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None
     assert "--workers is 0" in capsys.readouterr().err
 
 
+
+
+def test_import_warns_of_a_calibration_pose_and_drops_it_on_request(
+    env_url: str, shared_data: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """cc_iclone 07_04 begins with a T-pose placed about 2 m from the walk (shared/data README)."""
+    clip = shared_data / "cmu_iclone" / "007_04.bvh"
+    assert main(["import", str(clip), "--dataset", "CMU", "--study", "kept"]) == 0
+    assert "look like a calibration pose" in capsys.readouterr().err
+    assert main(["import", str(clip), "--dataset", "CMU", "--study", "dropped",
+                 "--drop-tpose"]) == 0
+    assert "calibration pose" not in capsys.readouterr().err
+    engine = make_engine(env_url)
+    try:
+        with make_sessionmaker(engine)() as session:
+            counts = dict(
+                session.execute(
+                    select(Study.slug, Stimulus.n_frames)
+                    .join(Dataset, Dataset.study_id == Study.id)
+                    .join(Stimulus, Stimulus.dataset_id == Dataset.id)
+                ).all()
+            )
+    finally:
+        engine.dispose()
+    assert counts["dropped"] == counts["kept"] - 1
