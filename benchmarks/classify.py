@@ -13,9 +13,13 @@ then drives two endpoints with the same body, a 300-frame gait at 30 fps as JSON
   script sets for its own server; a production server answers 404 there.
 * ``POST /classify``: parse (orjson into numpy), validate, 29 features, both SVMs, the answer.
 
-Closed loop: ``--clients`` threads, each with its own keep-alive ``httpx.Client``, send requests
-back to back until ``--requests`` have been answered; the endpoints alternate in ``--rounds``
-rounds after a warm-up, and the figures are per endpoint over all rounds. Coordinates are sent
+Closed loop: ``--clients`` threads, each with its own keep-alive connection, send requests back
+to back until ``--requests`` have been answered; the endpoints alternate in ``--rounds`` rounds
+after a warm-up, with the same client code, and the figures are per endpoint over all rounds.
+The clients share the machine with the server, so their CPU per request is reported too: the
+standard library's ``http.client`` (the default) costs about 0.13 ms per request here, httpx
+(``--client httpx``, what earlier figures used) about 0.85 ms, more than the floor's server
+side, which made that floor a measure of the client. Coordinates are sent
 with 5 decimals (10 micrometres), as a motion-capture client would; ``--full-precision`` sends
 the 17 significant digits of float64 instead (a 2.5x larger body).
 
@@ -28,6 +32,7 @@ is one JSON object of the figures.
 from __future__ import annotations
 
 import argparse
+import http.client
 import json
 import os
 import platform
@@ -154,7 +159,9 @@ def process_cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def drive(base: str, path: str, body: bytes, *, requests: int, clients: int) -> dict[str, Any]:
+def drive(
+    base: str, path: str, body: bytes, *, requests: int, clients: int, client: str = "stdlib"
+) -> dict[str, Any]:
     """Closed loop: ``clients`` threads send until ``requests`` answers; latencies in ms."""
     remaining = [requests]
     lock = threading.Lock()
@@ -162,15 +169,17 @@ def drive(base: str, path: str, body: bytes, *, requests: int, clients: int) -> 
     errors: list[str] = []
     headers = {"content-type": "application/json"}
 
-    def client() -> None:
-        with httpx.Client(base_url=base, timeout=60) as http:
+    host, port = base.removeprefix("http://").rsplit(":", 1)
+
+    def httpx_client() -> None:
+        with httpx.Client(base_url=base, timeout=60) as http_client:
             while True:
                 with lock:
                     if remaining[0] <= 0:
                         return
                     remaining[0] -= 1
                 started = time.perf_counter()
-                response = http.post(path, content=body, headers=headers)
+                response = http_client.post(path, content=body, headers=headers)
                 elapsed = time.perf_counter() - started
                 with lock:
                     if response.status_code == 200:
@@ -178,7 +187,31 @@ def drive(base: str, path: str, body: bytes, *, requests: int, clients: int) -> 
                     else:
                         errors.append(f"{response.status_code}: {response.text[:200]}")
 
-    threads = [threading.Thread(target=client) for _ in range(clients)]
+    def stdlib_client() -> None:
+        # The standard library's keep-alive client: less CPU per request than httpx,
+        # which matters when the clients share the two cores with the server.
+        connection = http.client.HTTPConnection(host, int(port), timeout=60)
+        try:
+            while True:
+                with lock:
+                    if remaining[0] <= 0:
+                        return
+                    remaining[0] -= 1
+                started = time.perf_counter()
+                connection.request("POST", path, body=body, headers=headers)
+                response = connection.getresponse()
+                text = response.read()
+                elapsed = time.perf_counter() - started
+                with lock:
+                    if response.status == 200:
+                        latencies.append(elapsed * 1000.0)
+                    else:
+                        errors.append(f"{response.status}: {text[:200]!r}")
+        finally:
+            connection.close()
+
+    target = httpx_client if client == "httpx" else stdlib_client
+    threads = [threading.Thread(target=target) for _ in range(clients)]
     started = time.perf_counter()
     for thread in threads:
         thread.start()
@@ -211,7 +244,7 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, float | None]:
     }
 
 
-def measured(pid: int, base: str, path: str, body: bytes, **kwargs: int) -> dict[str, Any]:
+def measured(pid: int, base: str, path: str, body: bytes, **kwargs: Any) -> dict[str, Any]:
     before = process_cpu_s(pid)
     client_before = time.process_time()
     run = drive(base, path, body, **kwargs)
@@ -228,6 +261,12 @@ def main() -> int:
     parser.add_argument("--clients", type=int, default=4, help="concurrent closed-loop clients")
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--warmup", type=int, default=40)
+    parser.add_argument(
+        "--client",
+        choices=("stdlib", "httpx"),
+        default="stdlib",
+        help="HTTP client of the load threads (same for both endpoints)",
+    )
     parser.add_argument(
         "--full-precision",
         action="store_true",
@@ -255,7 +294,9 @@ def main() -> int:
             if check.json()["model"]["id"] != version_id:
                 raise RuntimeError(f"the server answered with model {check.json()['model']}")
             for path in ("/api/v1/echo-size", "/classify"):
-                drive(base, path, body, requests=args.warmup, clients=args.clients)
+                drive(
+                    base, path, body, requests=args.warmup, clients=args.clients, client=args.client
+                )
             floor_runs, classify_runs = [], []
             for _ in range(args.rounds):
                 floor_runs.append(
@@ -266,6 +307,7 @@ def main() -> int:
                         body,
                         requests=args.requests,
                         clients=args.clients,
+                        client=args.client,
                     )
                 )
                 classify_runs.append(
@@ -276,6 +318,7 @@ def main() -> int:
                         body,
                         requests=args.requests,
                         clients=args.clients,
+                        client=args.client,
                     )
                 )
         finally:
@@ -294,6 +337,7 @@ def main() -> int:
         "body_bytes": len(body),
         "full_precision": args.full_precision,
         "clients": args.clients,
+        "client": args.client,
         "rounds": args.rounds,
         "classify": classify,
         "floor_echo_size": floor,
@@ -308,7 +352,7 @@ def main() -> int:
         },
     }
     print(
-        f"body: {args.frames} frames, {len(body):,} bytes; {args.clients} clients, "
+        f"body: {args.frames} frames, {len(body):,} bytes; {args.clients} {args.client} clients, "
         f"{args.rounds} rounds x {args.requests} requests per endpoint"
     )
     for name, figure in (("echo-size (floor)", floor), ("/classify", classify)):
