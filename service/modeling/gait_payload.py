@@ -249,6 +249,8 @@ def _fast_single_gait(body: bytes) -> tuple[dict[str, Any], NDArray[np.float64]]
     joints = obj.get("joints") if isinstance(obj, dict) else None
     if type(joints) is not int or joints != 0 or values.size != n_frames * N_JOINTS * 3:
         return None
+    if not np.isfinite(values).all():
+        return None  # a number overflowed: orjson refuses it, the general path says so
     return obj, values.reshape(n_frames, N_JOINTS, 3)
 
 

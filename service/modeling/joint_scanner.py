@@ -16,7 +16,8 @@ it. Conversion is exact, i.e. the correctly rounded float64 that ``float()`` and
   and so as +0.0. Integer literals of 19 or more digits fail the scan (orjson refuses integers
   beyond 64 bits), so the general path treats them as it always has.
 * Every other number (more than about 15 significant digits, or a large exponent) is marked, and
-  the caller converts those tokens with ``float()`` on their bytes.
+  the caller converts those tokens with ``float()`` on their bytes; one that overflows to
+  infinity fails the scan (orjson refuses it as invalid JSON, and the general path says so).
 
 Anything that is not a regular T x 16 x 3 array of JSON numbers makes the scan fail, and the
 caller takes the general path (orjson), whose messages name the offending element.
@@ -24,6 +25,7 @@ caller takes the general path (orjson), whose messages name the offending elemen
 
 from __future__ import annotations
 
+import math
 import threading
 from typing import Any
 
@@ -230,7 +232,10 @@ def scan_joints(body: bytes, start: int) -> ScannedJoints | None:
         return ScannedJoints(None, end)
     for index, first, stop in slow[: 3 * n_slow].reshape(n_slow, 3).tolist():
         # float() reads JSON's number grammar (a subset of its own) correctly rounded.
-        values[index] = float(body[first:stop])
+        value = float(body[first:stop])
+        if math.isinf(value):
+            return None  # orjson refuses a number that overflows: the general path says so
+        values[index] = value
     frames = values[:count].reshape(count // (3 * N_JOINTS), N_JOINTS, 3)
     return ScannedJoints(frames.copy() if shared else frames, end)
 

@@ -86,8 +86,12 @@ def test_scanner_values_equal_json_and_orjson_bit_for_bit(
     body = ('{"fps":30,"joints":' + text + "}").encode()
     expected = np.array(json.loads(body)["joints"], dtype=np.float64)
     scanned = scan_joints(body, body.index(b"["))
-    if scanned is None:  # only integer literals of 19+ digits are left to the general path
-        assert any(len(n.lstrip("-")) >= 19 and n.lstrip("-").isdigit() for n in numbers)
+    if scanned is None:
+        # Only integer literals of 19+ digits and numbers overflowing to infinity (orjson
+        # refuses them) are left to the general path.
+        assert not np.isfinite(expected).all() or any(
+            len(n.lstrip("-")) >= 19 and n.lstrip("-").isdigit() for n in numbers
+        )
         assert _outcome(parse_classify_body, body) == _outcome(_parse_general, body)
         return
     assert body[scanned.end :] == b"}"
@@ -115,25 +119,46 @@ def _outcome(parse: object, body: bytes) -> tuple[str, object]:
 _VALID = orjson.dumps(
     {"fps": 30, "joints": np.round(np.random.default_rng(3).normal(size=(20, 16, 3)), 4).tolist()}
 )
+# Full float64 precision: the scan validates, numpy's parser converts the whole array.
+_VALID_FULL = orjson.dumps(
+    {"fps": 30, "joints": np.random.default_rng(4).normal(size=(20, 16, 3)).tolist()}
+)
 _MUTATIONS = b' \n+-.eE0179,[]{}":tfnx'
 
 
-@settings(max_examples=120, deadline=None)
+@pytest.mark.parametrize("valid", [_VALID, _VALID_FULL], ids=["decimals", "full-precision"])
+@settings(max_examples=300, deadline=None)
 @given(
-    position=st.integers(0, len(_VALID) - 1),
+    where=st.floats(0, 1, exclude_max=True),
     action=st.sampled_from(["insert", "replace", "delete"]),
     byte=st.sampled_from(list(_MUTATIONS)),
 )
 def test_malformed_bodies_answer_what_the_general_path_answers(
-    position: int, action: str, byte: int
+    valid: bytes, where: float, action: str, byte: int
 ) -> None:
+    position = int(where * len(valid))
     if action == "insert":
-        body = _VALID[:position] + bytes([byte]) + _VALID[position:]
+        body = valid[:position] + bytes([byte]) + valid[position:]
     elif action == "replace":
-        body = _VALID[:position] + bytes([byte]) + _VALID[position + 1 :]
+        body = valid[:position] + bytes([byte]) + valid[position + 1 :]
     else:
-        body = _VALID[:position] + _VALID[position + 1 :]
+        body = valid[:position] + valid[position + 1 :]
     assert _outcome(parse_classify_body, body) == _outcome(_parse_general, body)
+
+
+@pytest.mark.parametrize("valid", [_VALID, _VALID_FULL], ids=["decimals", "full-precision"])
+@pytest.mark.parametrize("number", [b"1e999", b"-2.5e400", b"1" * 400 + b".0"])
+def test_a_number_overflowing_to_infinity_is_invalid_json_on_both_paths(
+    valid: bytes, number: bytes
+) -> None:
+    body = valid.replace(b"[[[", b"[[[" + number + b",", 1).replace(b",", b"", 0)
+    first = body.index(b"[[[") + 3
+    # keep three coordinates: drop the number that followed the inserted one
+    comma = body.index(b",", first + len(number) + 1)
+    body = body[: first + len(number) + 1] + body[comma + 1 :]
+    outcome = _outcome(parse_classify_body, body)
+    assert outcome == _outcome(_parse_general, body)
+    assert outcome[0] == "error" and "not valid JSON" in str(outcome[1])
 
 
 @pytest.mark.parametrize(
