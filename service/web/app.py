@@ -34,11 +34,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.engine = engine
         app.state.sessionmaker = make_sessionmaker(engine)
         bootstrap_admin(app.state.sessionmaker, settings)
-        jobs = start_jobs(app.state, settings)  # G: job system (+ embedded worker)
+        jobs = start_jobs(app.state, settings)  # the job system, and its embedded worker
         try:
             yield
         finally:
-            jobs.stop()  # G
+            jobs.stop()
             engine.dispose()
 
     app = FastAPI(
@@ -74,21 +74,24 @@ def _install_body_limits(app: FastAPI, settings: Settings) -> None:
 
 def _include_routers(app: FastAPI, settings: Settings) -> None:
     # Imported here so importing service.web.app builds nothing and pulls no route module.
-    from service.web.routes import docs, health, participant_api, stimuli
+    from service.web.routes import (
+        admin,
+        characters,
+        classify,
+        docs,
+        health,
+        pages,
+        participant_api,
+        stimuli,
+    )
 
     app.include_router(health.router)
     app.include_router(docs.router)
     app.include_router(participant_api.router)  # body limit: _install_body_limits
     app.include_router(stimuli.router)
-    # ---- ROUTER LIST: one line per router (engineers D, G, H add theirs here) ----
-    from service.web.routes import admin  # H: login, landing, exports (guarded inside)
-    app.include_router(admin.router)
-    from service.web.routes import pages  # D: participant pages /s/{slug} and /static
-    app.include_router(pages.router)
-    from service.web.routes import classify  # G: /classify, /api/v1/classify
-    app.include_router(classify.router)
-    if settings.benchmark_routes:  # G: the echo-size floor, only for benchmarks/classify.py
+    app.include_router(admin.router)  # login, landing page, exports (guarded inside, once)
+    app.include_router(pages.router)  # participant pages /s/{slug} and /static
+    app.include_router(classify.router)  # /classify, /api/v1/classify
+    if settings.benchmark_routes:  # the echo-size floor, only for benchmarks/classify.py
         app.include_router(classify.benchmark_router)
-    from service.web.routes import characters  # G: /api/v1/characters (Algorithm 1)
-    app.include_router(characters.router)
-    # ---- END ROUTER LIST ----
+    app.include_router(characters.router)  # /api/v1/characters (Algorithm 1)
