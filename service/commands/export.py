@@ -46,7 +46,6 @@ def _participants(session: Session, slug: str) -> tuple[Sequence[str], Rows]:
 EXPORTERS: dict[str, Exporter] = {
     "responses": _responses,
     "participants": _participants,
-    # ---- one line per further export kind (engineer G: labels, features) ----
     "labels": label_export,
     "features": feature_export,
 }

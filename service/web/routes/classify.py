@@ -86,7 +86,7 @@ def _classify_json(model: LoadedModel, body: bytes) -> Any:
 
 
 def _load_upload(name: str, data: bytes, skeleton: str, units: str) -> Gait:
-    from service.core.gait.loading import load_gait  # the importer (engineer A)
+    from service.core.gait.loading import load_gait
 
     suffix = Path(name).suffix.lower()
     if suffix not in UPLOAD_SUFFIXES:
