@@ -1,55 +1,25 @@
 """``demeanor export (responses|participants|...) --study SLUG [-o FILE]``: streamed CSV.
 
-A dispatcher: ``EXPORTERS`` maps each kind to a function ``(session, slug) -> (columns, rows)``
-whose rows are produced lazily, so a large study is written row by row. Other kinds (labels,
-features) are added with one line each. Text cells are neutralised against spreadsheet
-formulas (``service.csv_safety``).
+The kinds are ``service.exports.EXPORTERS`` (shared with the researcher's export routes); rows
+are produced lazily, so a large study is written row by row. Text cells are neutralised against
+spreadsheet formulas (``service.csv_safety``).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable, Iterable, Mapping, Sequence
 from itertools import chain
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy.orm import Session
-
 from service.config import get_settings
 from service.csv_safety import write_csv
 from service.db.engine import make_sessionmaker, session_scope
-from service.db.repositories.exports import (
-    PARTICIPANT_COLUMNS,
-    RESPONSE_COLUMNS,
-    iter_participant_rows,
-    iter_response_rows,
-)
 from service.db.schema_check import open_existing_database
-from service.modeling.exports import feature_export, label_export
+from service.exports import EXPORTERS
 
-__all__ = ["EXPORTERS", "Exporter", "export_csv", "register", "run"]
-
-Rows = Iterable[Mapping[str, Any]]
-Exporter = Callable[[Session, str], tuple[Sequence[str], Rows]]
-
-
-def _responses(session: Session, slug: str) -> tuple[Sequence[str], Rows]:
-    return RESPONSE_COLUMNS, iter_response_rows(session, slug)
-
-
-def _participants(session: Session, slug: str) -> tuple[Sequence[str], Rows]:
-    return PARTICIPANT_COLUMNS, iter_participant_rows(session, slug)
-
-
-EXPORTERS: dict[str, Exporter] = {
-    "responses": _responses,
-    "participants": _participants,
-    "labels": label_export,
-    "features": feature_export,
-}
-
+__all__ = ["EXPORTERS", "export_csv", "register", "run"]
 
 def export_csv(url: str, kind: str, slug: str, out: Any) -> int:
     """Write export ``kind`` of study ``slug`` as CSV to ``out``; returns the rows written.

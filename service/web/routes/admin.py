@@ -20,11 +20,11 @@ from sqlalchemy.orm import Session
 
 from service.accounts import authenticate
 from service.accounts.throttle import LoginThrottle
-from service.commands.export import EXPORTERS
 from service.csv_safety import csv_lines
 from service.db.models.auth import User
 from service.db.repositories.accounts import study_progress
 from service.errors import NotFound
+from service.exports import EXPORTERS
 from service.web.auth import csrf_token, require_csrf, require_researcher, sign_in, sign_out
 from service.web.deps import DbSession
 from service.web.schemas.text import control_character_reason
