@@ -199,8 +199,8 @@ def gait_from_bvh(
     if isinstance(skeleton, Mapping):
         joint_map = check_joint_map(skeleton, names)
         preset_name = "custom"
-    elif skeleton == "auto":
-        preset = detect_preset(names)
+    elif skeleton == "auto" or skeleton in SKELETON_PRESETS:
+        preset = detect_preset(names) if skeleton == "auto" else SKELETON_PRESETS[skeleton]
         if preset is not None:
             joint_map = check_joint_map(preset.joint_map, names)
             preset_name = preset.name
@@ -214,14 +214,6 @@ def gait_from_bvh(
             # The cgspeed CMU rig's own names, with any namespace prefix dropped.
             bare = {name.rsplit(":", 1)[-1].lower() for name in names}
             cgspeed = {"lhipjoint", "rhipjoint", "lowerback"} <= bare
-    elif skeleton in SKELETON_PRESETS:
-        preset = SKELETON_PRESETS[skeleton]
-        joint_map = check_joint_map(preset.joint_map, names)
-        preset_name = preset.name
-        known_unit = UnitChoice(
-            preset.metres_per_unit,
-            f"preset {preset.name}: {preset.unit_name} ({preset.metres_per_unit:g} m/unit)",
-        )
     else:
         raise SkeletonMappingError(
             f"skeleton is {skeleton!r}; expected auto, one of {', '.join(SKELETON_PRESETS)}, "
