@@ -97,8 +97,8 @@ def _load_upload(name: str, data: bytes, skeleton: str, units: str) -> Gait:
         path = Path(folder) / f"upload{suffix}"
         path.write_bytes(data)
         try:
-            unit_choice: str | float = float(units) if _is_number(units) else units
-            return load_gait(path, skeleton=skeleton, units=unit_choice)
+            # The importer reads a numeric string as metres per unit, a name as a unit.
+            return load_gait(path, skeleton=skeleton, units=units)
         except (GaitValidationError, ValueError, KeyError) as exc:
             raise Unprocessable(f"file {name!r}: {_without_path(str(exc), path)}") from exc
 
@@ -110,14 +110,6 @@ def _without_path(message: str, path: Path) -> str:
     for location in (str(path), str(path.parent)):
         message = message.replace(location, "the upload")
     return message
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 async def _classify_multipart(request: Request, model: LoadedModel) -> Any:
