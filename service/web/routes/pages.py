@@ -106,26 +106,31 @@ def _trials_hint(db: DbSession, study: Study) -> str:
     return str(sizes[0]) if len(sizes) == 1 else f"{sizes[0]} to {sizes[-1]}"
 
 
-def _bad_slug(request: Request, slug: str) -> Response | None:
-    """A 400 page for a slug no study can have (checked before the database sees it)."""
+def _study_or_page(request: Request, db: DbSession, slug: str) -> Study | Response:
+    """The study at ``slug``, or the page saying why there is none.
+
+    A slug no study can have is a 400, answered before the database sees it; an unknown one a
+    404.
+    """
     reason = control_character_reason(slug)
     if reason is None and len(slug) > MAX_SLUG_LENGTH:
         reason = f"is {len(slug)} characters long; at most {MAX_SLUG_LENGTH} are allowed"
-    if reason is None:
-        return None
-    return _message(request, 400, "This study link is not valid", [f"The slug {reason}."])
-
-
-@router.get("/s/{slug}", response_class=HTMLResponse)
-def study_entry(slug: str, request: Request, db: DbSession) -> Response:
-    """The study link: MTurk, Prolific or direct entry (INTERFACES.md)."""
-    if (bad := _bad_slug(request, slug)) is not None:
-        return bad
+    if reason is not None:
+        return _message(request, 400, "This study link is not valid", [f"The slug {reason}."])
     study = get_study(db, slug)
     if study is None:
         return _message(
             request, 404, "Study not found", [f"There is no study at the address {slug!r}."]
         )
+    return study
+
+
+@router.get("/s/{slug}", response_class=HTMLResponse)
+def study_entry(slug: str, request: Request, db: DbSession) -> Response:
+    """The study link: MTurk, Prolific or direct entry (INTERFACES.md)."""
+    study = _study_or_page(request, db, slug)
+    if isinstance(study, Response):
+        return study
     try:
         entry = parse_entry(request.query_params)
     except DemeanorError as exc:
@@ -190,13 +195,9 @@ def study_already_completed(slug: str, request: Request, db: DbSession) -> Respo
     that study.js appends are ignored. A browser that completed the study keeps its completion
     code in its own storage and shows it on the study link.
     """
-    if (bad := _bad_slug(request, slug)) is not None:
-        return bad
-    study = get_study(db, slug)
-    if study is None:
-        return _message(
-            request, 404, "Study not found", [f"There is no study at the address {slug!r}."]
-        )
+    study = _study_or_page(request, db, slug)
+    if isinstance(study, Response):
+        return study
     if study.status not in (StudyStatus.OPEN.value, StudyStatus.PAUSED.value):
         return _not_open(request, study.title)
     return _message(
