@@ -5,9 +5,11 @@ API): ``POST /api/v1/studies/{slug}/sessions``, then for every trial it fetches 
 ``stimulus_url``, watches it and ``POST``s its answer to
 ``/api/v1/sessions/{token}/trials/{trial_id}/response``, and finally ``POST``s
 ``/api/v1/sessions/{token}/complete``. How it answers is ``service.simulation.answer_model``.
-At most ``concurrency`` participants are in flight at once (a closed loop, no think time), over
-``httpx.AsyncClient``. Only loopback servers are accepted: this is a test and benchmark tool,
-never a way to send traffic elsewhere.
+At most ``concurrency`` participants are in flight at once (a closed loop, no think time), each
+worker over one keep-alive connection per server: ``service.simulation.http_client`` for http://
+(the crowd shares the cores with the servers it measures, and httpx spends ~1 ms of CPU a
+request against its tens of microseconds), ``httpx.AsyncClient`` for https://. Only loopback
+servers are accepted: this is a test and benchmark tool, never a way to send traffic elsewhere.
 
 An answer counts as *acknowledged* when the server answered 201 (stored) or 200 (the identical
 answer was already stored, after a retry). Transport errors and 502/503/504 are retried a few
@@ -47,6 +49,7 @@ from service.simulation.answer_model import (
     reference_scale,
     watched_ms,
 )
+from service.simulation.http_client import HttpClient, Response, TransportError
 
 __all__ = [
     "REQUEST_KINDS",
@@ -65,9 +68,13 @@ MAX_ATTEMPTS = 4
 _FEATURE_CACHE_MAX = 4096
 _feature_cache: dict[tuple[str, FeatureScale], tuple[float, int, float]] = {}
 _feature_lock = threading.Lock()
-# One TLS context for every client: building one per client costs ~10 ms (loopback is plain
-# HTTP anyway, but httpx builds it eagerly).
+# One TLS context for every https client: building one per client costs ~10 ms.
 _SSL_CONTEXT: ssl.SSLContext | None = None
+# A worker's client: the lean one for http://, httpx for https://. Both answer request(method,
+# url, content=, headers=) with a response's status_code, headers.get() and content.
+_Client = HttpClient | httpx.AsyncClient
+_Response = Response | httpx.Response
+_TRANSPORT_ERRORS = (TransportError, httpx.TransportError)
 
 
 def check_loopback_url(url: str) -> str:
@@ -234,9 +241,9 @@ class _Crowd:
         return self.deadline is not None and time.perf_counter() > self.deadline
 
     async def request(
-        self, client: httpx.AsyncClient, kind: str, method: str, url: str, *,
+        self, client: _Client, kind: str, method: str, url: str, *,
         json: Any = None, expect: tuple[int, ...], headers: dict[str, str] | None = None,
-    ) -> httpx.Response:
+    ) -> _Response:
         body = None if json is None else orjson.dumps(json)
         if body is not None:
             headers = {**(headers or {}), "content-type": "application/json"}
@@ -244,7 +251,7 @@ class _Crowd:
             started = time.perf_counter()
             try:
                 response = await client.request(method, url, content=body, headers=headers)
-            except httpx.TransportError as exc:
+            except _TRANSPORT_ERRORS as exc:
                 if attempt + 1 == MAX_ATTEMPTS or self._past_deadline():
                     raise _UnexpectedStatus(kind, type(exc).__name__) from exc
                 await asyncio.sleep(0.1 * 2**attempt)
@@ -259,7 +266,7 @@ class _Crowd:
             raise _UnexpectedStatus(kind, response.status_code)
         raise _UnexpectedStatus(kind, "exhausted")  # not reached: the loop returns or raises
 
-    async def stimulus(self, client: httpx.AsyncClient, url: str) -> tuple[float, int, float]:
+    async def stimulus(self, client: _Client, url: str) -> tuple[float, int, float]:
         """(latent dominance, frames, fps) of the clip at ``url``, downloading as configured.
 
         Every participant downloads (``stimulus_fetch="participant"``), as each browser does,
@@ -277,7 +284,7 @@ class _Crowd:
         n, fps = self.durations[url]
         return self.dominance[url], n, fps
 
-    def _features(self, response: httpx.Response) -> tuple[float, int, float]:
+    def _features(self, response: _Response) -> tuple[float, int, float]:
         tag = response.headers.get("etag")
         if not tag or tag.startswith("W/"):
             tag = hashlib.blake2b(response.content, digest_size=16).hexdigest()
@@ -297,7 +304,7 @@ class _Crowd:
             _feature_cache[key] = value
         return value
 
-    async def participant(self, client: httpx.AsyncClient, index: int) -> None:
+    async def participant(self, client: _Client, index: int) -> None:
         config = self.config
         rng = np.random.default_rng([config.seed, index])
         base = config.urls[index % len(config.urls)]
@@ -350,12 +357,6 @@ class _Crowd:
 
     async def run(self) -> CrowdReport:
         config = self.config
-        # One client per worker, each with one keep-alive HTTP/1.1 connection per server: a
-        # worker runs one participant at a time, and httpcore's pool scans every connection on
-        # every request (one shared pool of 2 x concurrency cost more CPU than the requests).
-        per_url = len(config.urls)
-        limits = httpx.Limits(max_connections=per_url, max_keepalive_connections=per_url,
-                              keepalive_expiry=30.0)
         queue: asyncio.Queue[int] = asyncio.Queue()
         for index in range(config.participants):
             queue.put_nowait(index)
@@ -364,7 +365,7 @@ class _Crowd:
         deadline = None if config.max_seconds is None else started + config.max_seconds
         self.deadline = deadline
 
-        async def worker(client: httpx.AsyncClient) -> None:
+        async def worker(client: _Client) -> None:
             while True:
                 if deadline is not None and time.perf_counter() > deadline:
                     self.report.stopped_early = not queue.empty()
@@ -381,8 +382,7 @@ class _Crowd:
                     self.report.failures[f"malformed:{type(exc).__name__}"] += 1
 
         async def client_worker() -> None:
-            async with httpx.AsyncClient(timeout=config.timeout_s, limits=limits,
-                                         verify=_ssl_context()) as client:
+            async with _worker_client(config) as client:
                 await worker(client)
 
         await asyncio.gather(
@@ -392,6 +392,21 @@ class _Crowd:
         self.report.dominance = dict(self.dominance)
         self.report.run_id = config.run_id
         return self.report
+
+
+def _worker_client(config: CrowdConfig) -> _Client:
+    """One client per worker, with one keep-alive HTTP/1.1 connection per server.
+
+    A worker runs one participant at a time. For httpx, a pool per worker rather than one
+    shared: httpcore's pool scans every connection on every request (one shared pool of
+    2 x concurrency cost more CPU than the requests).
+    """
+    if all(url.startswith("http://") for url in config.urls):
+        return HttpClient(timeout_s=config.timeout_s)
+    per_url = len(config.urls)
+    limits = httpx.Limits(max_connections=per_url, max_keepalive_connections=per_url,
+                          keepalive_expiry=30.0)
+    return httpx.AsyncClient(timeout=config.timeout_s, limits=limits, verify=_ssl_context())
 
 
 def _ssl_context() -> ssl.SSLContext:

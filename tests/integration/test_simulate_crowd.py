@@ -10,6 +10,7 @@ import asyncio
 import csv
 import io
 import json
+from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ from service.cli import main
 from service.db.engine import make_engine, make_sessionmaker, session_scope
 from service.db.models.study import Answer, Participant, ParticipantStatus, Trial
 from service.simulation.crowd import CrowdConfig, CrowdReport, run_crowd
+from service.simulation.http_client import HttpClient
 from service.simulation.local_server import LocalServer
 
 # Starting a real server and seeding the 179-gait demo study takes several seconds.
@@ -162,3 +164,101 @@ def test_server_is_stopped_by_pid(tmp_path: Path) -> None:
     assert process.poll() is not None
     with pytest.raises(httpx.TransportError):
         httpx.get(f"{running.url}/healthz", timeout=2)
+
+
+class _FaultyProxy:
+    """A real proxy in front of the server that fails on purpose, as networks and servers do.
+
+    * Every fifth request that arrives on an already used connection is dropped unanswered
+      and the connection closed, as a server's keep-alive timer does when it fires as a request
+      arrives: the crowd's client must resend it on a new connection, unseen by the crowd.
+    * The first sign-up is answered 502 without reaching the server: the crowd retries it.
+    * Every answer is forwarded (and stored) but its first response is replaced by a 503: the
+      crowd retries, and the server's 200 for the identical answer acknowledges it.
+    """
+
+    def __init__(self, upstream: str) -> None:
+        self.upstream = upstream
+        self.faults: Counter[str] = Counter()
+        self.requests = 0
+        self.answered: set[str] = set()
+
+    async def handle(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        on_this_connection = 0
+        try:
+            async with HttpClient(timeout_s=30) as upstream:
+                while True:
+                    try:
+                        head = await reader.readuntil(b"\r\n\r\n")
+                    except (asyncio.IncompleteReadError, ConnectionError):
+                        return
+                    method, target, headers = _parse_request_head(head)
+                    body = await reader.readexactly(int(headers.get("content-length", "0")))
+                    on_this_connection += 1
+                    self.requests += 1
+                    if on_this_connection > 1 and self.requests % 5 == 0:
+                        self.faults["dropped"] += 1
+                        return
+                    if target.endswith("/sessions") and not self.faults["502"]:
+                        self.faults["502"] += 1
+                        writer.write(_response_bytes(502, {}, b"bad gateway"))
+                        continue
+                    forwarded = {k: v for k, v in headers.items()
+                                 if k in ("content-type", "accept-encoding")}
+                    response = await upstream.request(method, self.upstream + target,
+                                                      headers=forwarded,
+                                                      content=body if method == "POST" else None)
+                    if target.endswith("/response") and target not in self.answered:
+                        self.answered.add(target)
+                        self.faults["503"] += 1
+                        writer.write(_response_bytes(503, {}, b"unavailable"))
+                        continue
+                    kept = {k: v for k in ("content-type", "etag")
+                            if (v := response.headers.get(k)) is not None}
+                    writer.write(_response_bytes(response.status_code, kept, response.content))
+                    await writer.drain()
+        finally:
+            writer.close()
+
+
+def _parse_request_head(head: bytes) -> tuple[str, str, dict[str, str]]:
+    request_line, *fields = head.decode("latin-1")[:-4].split("\r\n")
+    method, target, _version = request_line.split(" ")
+    headers = {}
+    for field in fields:
+        name, _, value = field.partition(":")
+        headers[name.strip().lower()] = value.strip()
+    return method, target, headers
+
+
+def _response_bytes(status: int, headers: dict[str, str], body: bytes) -> bytes:
+    lines = [f"HTTP/1.1 {status} X", *(f"{k}: {v}" for k, v in headers.items()),
+             f"content-length: {len(body)}"]
+    return ("\r\n".join(lines) + "\r\n\r\n").encode("latin-1") + body
+
+
+def test_dropped_connections_and_retried_statuses_lose_nothing(server: LocalServer) -> None:
+    upstream = server.url
+
+    async def go() -> tuple[CrowdReport, _FaultyProxy]:
+        proxy = _FaultyProxy(upstream)
+        listening = await asyncio.start_server(proxy.handle, "127.0.0.1", 0)
+        port = int(listening.sockets[0].getsockname()[1])
+        config = CrowdConfig(urls=(f"http://127.0.0.1:{port}",), study="demo", participants=6,
+                             concurrency=3, seed=11, timeout_s=30.0)
+        async with listening:
+            return await run_crowd(config), proxy
+
+    report, proxy = asyncio.run(go())
+    assert report.failures == {}
+    assert report.sessions_completed == 6
+    assert report.answers_sent == report.answers_acknowledged > 0
+    assert proxy.faults["dropped"] > 0 and proxy.faults["502"] == 1
+    assert proxy.faults["503"] == report.answers_sent
+    # Each attempt that got a response has its latency; a dropped request was resent unseen.
+    assert len(report.latencies["session"]) == 6 + 1
+    assert len(report.latencies["answer"]) == 2 * report.answers_sent
+    # Every answer reached the server twice; it is stored once, as acknowledged.
+    stored = _stored(server, report.run_id)
+    assert len(stored) == report.answers_acknowledged
+    assert {(w, t): r for w, t, _, r, _ in stored} == report.acknowledged
