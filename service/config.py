@@ -45,6 +45,9 @@ class Settings(BaseSettings):
     embedded_worker: bool = True
     # How often (seconds) an app process checks which model version is active; 0 = every request.
     model_refresh_s: float = 1.0
+    # Serve the common case of answers and cached stimuli in the participant lane
+    # (service.web.participant_lane); false sends every request through the FastAPI routes.
+    participant_lane: bool = True
     # Mount POST /api/v1/echo-size, the floor benchmarks/classify.py measures /classify against
     # (off in production: it reads any body up to max_body_bytes and does nothing with it).
     benchmark_routes: bool = False

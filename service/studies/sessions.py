@@ -50,12 +50,14 @@ __all__ = [
     "MAX_LIVE_TOKENS",
     "MTURK_PREVIEW_ASSIGNMENT_ID",
     "PLATFORMS",
+    "TOKEN_LENGTHS",
     "AnswerIn",
     "AnswerOutcome",
     "Completion",
     "SessionView",
     "SignUp",
     "TrialView",
+    "answer_values",
     "complete_session",
     "get_session",
     "public_study",
@@ -72,7 +74,7 @@ MTURK_PREVIEW_ASSIGNMENT_ID = "ASSIGNMENT_ID_NOT_AVAILABLE"
 # resumes do not grow the table (each resume mints one).
 MAX_LIVE_TOKENS = 3
 # Issued tokens are 43 characters; anything far outside is unknown without a lookup.
-_TOKEN_LENGTHS = range(16, 129)
+TOKEN_LENGTHS = range(16, 129)
 PLATFORMS = ("mturk", "prolific", "direct")
 PROLIFIC_COMPLETE_URL = "https://app.prolific.com/submissions/complete"
 
@@ -330,7 +332,7 @@ def _resume(
 
 
 def _by_token(session: Session, token: str) -> tuple[Participant, Study]:
-    if len(token) not in _TOKEN_LENGTHS:
+    if len(token) not in TOKEN_LENGTHS:
         raise NotFound("unknown session token")
     found = responses_repo.find_participant_and_study_by_token_hash(session, hash_token(token))
     if found is None:
@@ -394,7 +396,7 @@ def submit_answer(
     ``INSERT ... ON CONFLICT DO NOTHING`` and one count of the progress.
     """
     now = now or utcnow()
-    if len(token) not in _TOKEN_LENGTHS:
+    if len(token) not in TOKEN_LENGTHS:
         raise NotFound("unknown session token")
     found = responses_repo.answer_context(session, hash_token(token), trial_id)
     if found is None:
@@ -413,9 +415,11 @@ def submit_answer(
             raise Conflict("this session is completed; it takes no more answers")
         _active(session, study, participant, now)
         try:
-            created = responses_repo.insert_answer_once(
-                session, _new_answer(trial, participant, ratings, answer_in, now)
+            values = answer_values(
+                trial.id, trial.kind, trial.attention_expected, participant.id,
+                ratings, answer_in, now,
             )
+            created = responses_repo.insert_answer_once(session, values)
         except IntegrityError as exc:  # the trial vanished meanwhile (a foreign key)
             raise Conflict(
                 f"trial {trial_id}: the answer could not be stored; send it again"
@@ -434,19 +438,22 @@ def submit_answer(
     return _outcome(session, participant, trial, existing.received_at, created=False)
 
 
-def _new_answer(
-    trial: Trial,
-    participant: Participant,
+def answer_values(
+    trial_id: int,
+    trial_kind: str,
+    attention_expected: dict[str, Any] | None,
+    participant_id: int,
     ratings: dict[str, int],
     answer_in: AnswerIn,
     now: datetime,
 ) -> dict[str, Any]:
+    """The column values of a new answer (attention checks scored here, once)."""
     passed: bool | None = None
-    if trial.kind == TrialKind.ATTENTION_CHECK.value:
-        passed = attention_passed(trial.attention_expected or {}, ratings)
+    if trial_kind == TrialKind.ATTENTION_CHECK.value:
+        passed = attention_passed(attention_expected or {}, ratings)
     return {
-        "trial_id": trial.id,
-        "participant_id": participant.id,
+        "trial_id": trial_id,
+        "participant_id": participant_id,
         "ratings": ratings,
         "watched_ms": answer_in.watched_ms,
         "dropped_frames": answer_in.dropped_frames,

@@ -34,8 +34,10 @@ __all__ = [
     "JOINT_DECIMALS",
     "StimulusBody",
     "StimulusCache",
+    "is_served",
     "stimulus_body",
     "stimulus_cache",
+    "stimulus_cache_key",
     "stimulus_payload",
 ]
 
@@ -163,6 +165,18 @@ def _build(session: Session, stimulus_id: int) -> StimulusBody:
     return StimulusBody(json=data, gzip=packed, etag=tag, gzip_etag=f"{tag[:-1]}-gz\"")
 
 
+def stimulus_cache_key(
+    database_url: str, stimulus_id: int, slug: str, created_at: str, gait_id: str
+) -> tuple[str, int, str, str, str]:
+    """The cache key of a stimulus (see the module's docstring for why each part is there)."""
+    return (database_url, stimulus_id, slug, created_at, gait_id)
+
+
+def is_served(status: str) -> bool:
+    """True for the study statuses whose stimuli are public (open and paused)."""
+    return status in _SERVED_STATUSES
+
+
 def stimulus_body(
     session: Session, stimulus_id: int, *, cache: StimulusCache | None = None
 ) -> StimulusBody:
@@ -177,8 +191,8 @@ def stimulus_body(
     status, slug, created_at, gait_id = row
     if status not in _SERVED_STATUSES:
         raise NotFound(f"no stimulus with id {stimulus_id} in a running study")
-    bind = session.get_bind()
-    key = (str(bind.engine.url), stimulus_id, slug, str(created_at), gait_id)
+    key = stimulus_cache_key(str(session.get_bind().engine.url), stimulus_id, slug,
+                             str(created_at), gait_id)
     body = cache.get(key)
     if body is None:
         body = _build(session, stimulus_id)

@@ -19,6 +19,7 @@ from service.web.auth import bootstrap_admin, install_sessions
 from service.web.body_limit import BodyLimitMiddleware
 from service.web.deps import engine_pool_options
 from service.web.error_handlers import install_error_handlers
+from service.web.participant_lane import LaneDatabase, ParticipantLane
 
 __all__ = ["create_app"]
 
@@ -34,11 +35,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.engine = engine
         app.state.sessionmaker = make_sessionmaker(engine)
         bootstrap_admin(app.state.sessionmaker, settings)
+        if settings.participant_lane:
+            app.state.participant_lane = LaneDatabase(engine)
         jobs = start_jobs(app.state, settings)  # the job system, and its embedded worker
         try:
             yield
         finally:
             jobs.stop()
+            lane = getattr(app.state, "participant_lane", None)
+            if lane is not None:
+                lane.close()
             engine.dispose()
 
     app = FastAPI(
@@ -57,6 +63,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _install_body_limits(app, settings)
     # Stimulus JSON (up to ~2 MB) shrinks ~4x; answers and acks stay under the minimum.
     app.add_middleware(GZipMiddleware, minimum_size=1024, compresslevel=6)
+    # Outermost: the common case of answers and cached stimuli skips everything above.
+    app.add_middleware(ParticipantLane, max_body_bytes=settings.max_participant_body_bytes)
     return app
 
 

@@ -6,13 +6,16 @@ from typing import Annotated
 
 from fastapi import APIRouter, Header, Path, Response
 
-from service.studies.stimuli import stimulus_body
+from service.studies.stimuli import StimulusBody, stimulus_body
 from service.web.deps import DbSession
+
+__all__ = ["MAX_STIMULUS_ID", "router", "stimulus_response"]
 
 router = APIRouter(prefix="/api/v1", tags=["participant"])
 
 # A 32-bit integer column on both databases: a larger number is a 422, never a 500.
-StimulusId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+MAX_STIMULUS_ID = 2**31 - 1
+StimulusId = Annotated[int, Path(ge=1, le=MAX_STIMULUS_ID)]
 
 
 @router.get(
@@ -30,7 +33,17 @@ def get_stimulus(
     Served from an in-process cache (P) with a strong ETag; ``If-None-Match`` gives 304. The
     gzip form is compressed once and sent as is (the middleware leaves encoded bodies alone).
     """
-    body = stimulus_body(db, stimulus_id)
+    return stimulus_response(stimulus_body(db, stimulus_id), if_none_match, accept_encoding)
+
+
+def stimulus_response(
+    body: StimulusBody, if_none_match: str | None, accept_encoding: str | None
+) -> Response:
+    """The cached stimulus as a response: gzip when accepted, 304 when the ETag matches.
+
+    Shared with the participant lane (``service.web.participant_lane``), which serves cached
+    stimuli without the framework around it.
+    """
     use_gzip = _accepts_gzip(accept_encoding)
     # Stimuli never change once imported.
     headers = {

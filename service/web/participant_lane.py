@@ -1,0 +1,368 @@
+"""The participant lane: a study's requests served without the framework's cost.
+
+A participant's session is about 27 requests: a sign-up, one stimulus download and one answer
+per trial, and the completion. Through FastAPI each paid the middleware stack, dependency
+injection, two or three thread-pool hops and, for answers, the ORM: 50-70 ms of CPU per
+participant, which capped a process near 15 participants per second (BENCHMARKS.md). This ASGI
+middleware sits in front of the routes and answers the *common case* of each of them on the
+event loop:
+
+* ``POST /api/v1/studies/{slug}/sessions``: a valid sign-up or resume
+  (``service.studies.sessions.start_session``, the reference use case, on the lane's
+  connection);
+* ``GET /api/v1/stimuli/{id}.json``: a stimulus of a running study already in the cache;
+* ``POST /api/v1/sessions/{token}/trials/{trial_id}/response``: a valid first answer to a trial
+  of a live session (``service.studies.answer_lane``: three hand-written statements);
+* ``POST /api/v1/sessions/{token}/complete`` (``complete_session``, the reference use case).
+
+Everything else (a malformed body, an unknown token, a duplicate or conflicting answer, a closed
+study, a stimulus not yet cached, any expected or database error) goes to the FastAPI routes
+unchanged, with the body the lane read handed on; nothing the lane began is kept (it rolls back
+first). The routes stay the reference implementation, the only source of error answers and
+the OpenAPI description; with ``DEMEANOR_PARTICIPANT_LANE=false`` they serve everything.
+
+The lane's database work runs synchronously on the event loop, one unit of work at a time, on
+one connection of its own that never waits for a lock: on SQLite it takes this process' write
+lock only when free and has no busy timeout; on PostgreSQL a short ``lock_timeout`` bounds any
+row-lock wait. When it would wait, the request goes to the reference path, which waits in a
+worker thread; so a unit of work that holds a lock across awaits in a thread is never blocked by
+the loop it needs. A unit of work on the loop never awaits, so it never holds a lock across one.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Callable
+from dataclasses import asdict
+from typing import Any, TypeVar
+
+import orjson
+from pydantic import BaseModel, ValidationError
+from sqlalchemy import Engine
+from sqlalchemy.engine import Connection
+from sqlalchemy.orm import Session
+from starlette.responses import Response
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service.db.base import utcnow
+from service.db.engine import begin_write_on
+from service.db.repositories import lane as lane_repo
+from service.errors import DemeanorError
+from service.studies import sessions, stimuli
+from service.studies.answer_lane import try_store_new_answer
+from service.web.routes.stimuli import MAX_STIMULUS_ID, stimulus_response
+from service.web.schemas.participant import AnswerAck, AnswerBody, SessionCreate, SessionOut
+from service.web.schemas.text import MAX_SLUG_LENGTH
+
+__all__ = ["LaneDatabase", "ParticipantLane"]
+
+_log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+_SIGN_UP_PATH = re.compile(r"/api/v1/studies/([^/]+)/sessions")
+_ANSWER_PATH = re.compile(r"/api/v1/sessions/([^/]+)/trials/([0-9]{1,10})/response")
+_COMPLETE_PATH = re.compile(r"/api/v1/sessions/([^/]+)/complete")
+_STIMULUS_PATH = re.compile(r"/api/v1/stimuli/([0-9]{1,10})\.json")
+_MAX_ID = 2**31 - 1
+# PostgreSQL: the longest the loop may wait for a row lock before the request goes to a thread.
+_PG_LOCK_TIMEOUT = "50ms"
+
+
+class LaneDatabase:
+    """The lane's own connection (opened on first use, replaced after an error), and counters.
+
+    Only the event loop's thread uses it, one unit of work at a time: no pool checkout and no
+    pre-ping per request. ``served`` counts the requests the lane answered by route, and
+    ``handed_on`` those it passed to the reference routes.
+    """
+
+    def __init__(self, engine: Engine) -> None:
+        self.engine = engine
+        self.database_url = str(engine.url)
+        self._connection: Connection | None = None
+        self.served: dict[str, int] = dict.fromkeys(_ROUTES, 0)
+        self.handed_on: dict[str, int] = dict.fromkeys(_ROUTES, 0)
+
+    def connection(self) -> Connection:
+        if self._connection is None:
+            connection = self.engine.connect()
+            try:
+                # Never wait for a lock (see the module docstring).
+                if connection.dialect.name == "sqlite":
+                    connection.exec_driver_sql("PRAGMA busy_timeout=0")
+                elif connection.dialect.name == "postgresql":
+                    connection.exec_driver_sql(f"SET lock_timeout = '{_PG_LOCK_TIMEOUT}'")
+                connection.commit()
+            except BaseException:
+                connection.close()
+                raise
+            self._connection = connection
+        return self._connection
+
+    def run(self, work: Callable[[Connection], T | None], *, write: bool) -> T | None:
+        """``work`` in one unit of work on the lane's connection: committed when it returns a
+        result, rolled back when it returns None or raises (then None: hand the request on)."""
+        try:
+            connection = self.connection()
+            if write:
+                begin_write_on(connection, wait=False)
+            else:
+                connection.begin()
+        except Exception:  # the write lock is taken, or the database is unreachable
+            self.discard()
+            return None
+        try:
+            result = work(connection)
+            if result is None:
+                connection.rollback()
+            else:
+                connection.commit()
+            return result
+        except DemeanorError:
+            connection.rollback()  # an expected error: the reference path answers it
+            return None
+        except Exception:
+            _log.debug("participant lane: request handed on after an error", exc_info=True)
+            self.discard()
+            return None
+
+    def discard(self) -> None:
+        """Drop the connection (rolling back whatever it began): the next use opens a new one."""
+        connection, self._connection = self._connection, None
+        if connection is not None:
+            try:
+                connection.invalidate()
+                connection.close()
+            except Exception:  # already broken: nothing more to release
+                _log.debug("closing the lane's broken connection failed", exc_info=True)
+
+    def close(self) -> None:
+        connection, self._connection = self._connection, None
+        if connection is not None:
+            connection.close()
+
+
+def _session(connection: Connection) -> Session:
+    # Joins the lane's transaction; the lane commits or rolls it back.
+    return Session(bind=connection, expire_on_commit=False)
+
+
+class ParticipantLane:
+    """ASGI middleware: the common case of the participant API here, the rest to ``app``."""
+
+    def __init__(self, app: ASGIApp, *, max_body_bytes: int) -> None:
+        self.app = app
+        self.max_body_bytes = max_body_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        route = _route(scope) if scope["type"] == "http" else None
+        database = _lane_database(scope) if route is not None else None
+        if route is None or database is None:
+            await self.app(scope, receive, send)
+            return
+        name, found = route
+        body: bytes | None = b""
+        if name == "stimulus":
+            response = self._stimulus(scope, database, int(found.group(1)))
+        elif name == "complete":  # its route reads no body either
+            response = self._complete(database, found.group(1))
+        else:
+            body = await self._small_json_body(scope, receive)
+            if body is None:  # no declared length, too large, not JSON: the reference decides
+                database.handed_on[name] += 1
+                await self.app(scope, receive, send)
+                return
+            response = _HANDLERS[name](self, scope, database, found, body)
+        if response is None:
+            database.handed_on[name] += 1
+            await self.app(scope, _replay(body or b"", receive), send)
+            return
+        database.served[name] += 1
+        await response(scope, receive, send)
+
+    async def _small_json_body(self, scope: Scope, receive: Receive) -> bytes | None:
+        headers = _headers(scope)
+        declared = headers.get(b"content-length", b"")
+        content_type = headers.get(b"content-type", b"")
+        if (
+            not content_type.startswith(b"application/json")
+            or not declared.isdigit()
+            or int(declared) > self.max_body_bytes
+        ):
+            return None
+        return await _read_body(receive)
+
+    def _sign_up(
+        self, scope: Scope, database: LaneDatabase, found: re.Match[str], body: bytes
+    ) -> Response | None:
+        slug = found.group(1)
+        sign_up = _parse(SessionCreate, body)
+        if sign_up is None or len(slug) > MAX_SLUG_LENGTH:
+            return None
+        user_agent = _text(_headers(scope).get(b"user-agent"))
+
+        def work(connection: Connection) -> sessions.SessionView:
+            session = _session(connection)
+            view = sessions.start_session(
+                session, slug, sessions.SignUp(**sign_up.model_dump(), user_agent=user_agent)
+            )
+            session.flush()
+            return view
+
+        view = database.run(work, write=True)
+        if view is None:
+            return None
+        data = asdict(view)
+        return Response(
+            SessionOut.model_validate(data).model_dump_json(),
+            status_code=200 if view.resumed else 201,
+            media_type="application/json",
+        )
+
+    def _answer(
+        self, scope: Scope, database: LaneDatabase, found: re.Match[str], body: bytes
+    ) -> Response | None:
+        token, trial_id = found.group(1), int(found.group(2))
+        parsed = _parse(AnswerBody, body)
+        if parsed is None or not 1 <= trial_id <= _MAX_ID:
+            return None
+        answer_in = sessions.AnswerIn(
+            ratings=dict(parsed.ratings),
+            watched_ms=parsed.watched_ms,
+            dropped_frames=parsed.dropped_frames,
+            client_shown_at=parsed.client_shown_at,
+            client_answered_at=parsed.client_answered_at,
+        )
+        outcome = database.run(
+            lambda c: try_store_new_answer(c, token, trial_id, answer_in, utcnow()), write=True
+        )
+        if outcome is None:
+            return None
+        ack = AnswerAck(
+            trial_id=outcome.trial_id,
+            duplicate=False,
+            received_at=outcome.received_at,
+            answered=outcome.answered,
+            total=outcome.total,
+        )
+        return Response(ack.model_dump_json(), status_code=201, media_type="application/json")
+
+    def _complete(self, database: LaneDatabase, token: str) -> Response | None:
+        def work(connection: Connection) -> sessions.Completion:
+            session = _session(connection)
+            completion = sessions.complete_session(session, token)
+            session.flush()
+            return completion
+
+        completion = database.run(work, write=True)
+        if completion is None:
+            return None
+        return Response(
+            _json_bytes(asdict(completion)), status_code=200, media_type="application/json"
+        )
+
+    def _stimulus(
+        self, scope: Scope, database: LaneDatabase, stimulus_id: int
+    ) -> Response | None:
+        if not 1 <= stimulus_id <= MAX_STIMULUS_ID:
+            return None
+        found = database.run(
+            lambda c: lane_repo.stimulus_cache_key(c, stimulus_id), write=False
+        )
+        if found is None:
+            return None
+        status, slug, created_at, gait_id = found
+        if not stimuli.is_served(status):
+            return None
+        key = stimuli.stimulus_cache_key(
+            database.database_url, stimulus_id, slug, created_at, gait_id
+        )
+        body = stimuli.stimulus_cache.get(key)
+        if body is None:
+            return None  # the reference route builds it and fills the cache
+        headers = _headers(scope)
+        return stimulus_response(
+            body, _text(headers.get(b"if-none-match")), _text(headers.get(b"accept-encoding"))
+        )
+
+
+_Handler = Callable[[ParticipantLane, Scope, LaneDatabase, re.Match[str], bytes], Response | None]
+_HANDLERS: dict[str, _Handler] = {
+    "sign_up": ParticipantLane._sign_up,
+    "answer": ParticipantLane._answer,
+}
+_ROUTES = ("sign_up", "stimulus", "answer", "complete")
+_PATTERNS = (
+    ("POST", _ANSWER_PATH, "answer"),
+    ("GET", _STIMULUS_PATH, "stimulus"),
+    ("POST", _SIGN_UP_PATH, "sign_up"),
+    ("POST", _COMPLETE_PATH, "complete"),
+)
+
+
+def _route(scope: Scope) -> tuple[str, re.Match[str]] | None:
+    method, path = scope["method"], scope["path"]
+    for route_method, pattern, name in _PATTERNS:
+        if method == route_method and (found := pattern.fullmatch(path)):
+            return name, found
+    return None
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def _parse(model: type[M], body: bytes) -> M | None:
+    try:
+        return model.model_validate_json(body)
+    except ValidationError:
+        return None  # the reference route answers 422 with its own message
+
+
+def _json_bytes(content: dict[str, Any]) -> bytes:
+    return orjson.dumps(content)
+
+
+def _lane_database(scope: Scope) -> LaneDatabase | None:
+    app = scope.get("app")
+    state = getattr(app, "state", None)
+    return getattr(state, "participant_lane", None)
+
+
+def _headers(scope: Scope) -> dict[bytes, bytes]:
+    # ASGI header names are lower case; the first of a repeated header is enough here.
+    found: dict[bytes, bytes] = {}
+    for name, value in scope["headers"]:
+        found.setdefault(name, value)
+    return found
+
+
+def _text(value: bytes | None) -> str | None:
+    return None if value is None else value.decode("latin-1")
+
+
+async def _read_body(receive: Receive) -> bytes | None:
+    """The whole request body, or None when the client disconnected first."""
+    chunks: list[bytes] = []
+    while True:
+        message = await receive()
+        if message["type"] != "http.request":
+            return None
+        chunks.append(message.get("body", b""))
+        if not message.get("more_body", False):
+            return b"".join(chunks)
+
+
+def _replay(body: bytes, receive: Receive) -> Receive:
+    """A ``receive`` that gives ``body`` once, then whatever the connection sends next."""
+    sent = False
+
+    async def replay() -> Message:
+        nonlocal sent
+        if not sent:
+            sent = True
+            message: dict[str, Any] = {"type": "http.request", "body": body, "more_body": False}
+            return message
+        return await receive()
+
+    return replay

@@ -1,0 +1,237 @@
+"""The participant lane against the reference routes, on SQLite and PostgreSQL.
+
+Two apps over one database: ``lane`` (the default) and ``reference``
+(``DEMEANOR_PARTICIPANT_LANE=false``, every request through the FastAPI routes). The same
+journey through each must give the same answers and store the same rows; every request the lane
+does not serve must get exactly the reference's answer; and a lane that would have to wait for a
+lock hands the request on instead of blocking the event loop.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import select, text
+
+from service.config import Settings
+from service.db.engine import session_scope
+from service.db.models.study import Answer, Participant, Trial
+from service.web.app import create_app
+
+RATINGS = {"submissive": 2, "withdrawn": 1, "dominant": 4, "confident": 5}
+AGREE = dict.fromkeys(RATINGS, 4)
+# Columns that differ between two participants by construction.
+_VOLATILE = {"id", "worker_id", "prolific_session_id", "started_at", "last_active_at",
+             "completed_at", "received_at", "participant_id", "trial_id", "stimulus_id",
+             "client_shown_at", "client_answered_at", "dataset_id", "user_agent",
+             "position"}  # where the attention check falls is random
+
+
+def _client(url: str, folder: Path, *, lane: bool) -> Iterator[TestClient]:
+    settings = Settings(database_url=url, embedded_worker=False, data_dir=folder,
+                        participant_lane=lane)
+    with TestClient(create_app(settings)) as client:
+        yield client
+
+
+@pytest.fixture
+def lane(migrated_url: str, tmp_path: Path) -> Iterator[TestClient]:
+    yield from _client(migrated_url, tmp_path / "lane", lane=True)
+
+
+@pytest.fixture
+def reference(migrated_url: str, tmp_path: Path) -> Iterator[TestClient]:
+    yield from _client(migrated_url, tmp_path / "reference", lane=False)
+
+
+@pytest.fixture
+def slug(lane: TestClient, study_factory: Callable[..., str]) -> str:
+    return study_factory(lane.app.state.sessionmaker, "lane", datasets=(("A", 6, 3),))  # type: ignore[attr-defined]
+
+
+def _counts(client: TestClient) -> tuple[dict[str, int], dict[str, int]]:
+    database = client.app.state.participant_lane  # type: ignore[attr-defined]
+    return dict(database.served), dict(database.handed_on)
+
+
+def _sign_up(client: TestClient, slug: str, worker: str) -> Any:
+    return client.post(f"/api/v1/studies/{slug}/sessions", json={
+        "platform": "prolific", "worker_id": worker, "prolific_session_id": f"{worker}-s"})
+
+
+def _answer(client: TestClient, token: str, trial: dict[str, Any], ratings: Any = None,
+            **extra: Any) -> Any:
+    if ratings is None:
+        ratings = AGREE if trial["kind"] == "attention_check" else RATINGS
+    return client.post(
+        f"/api/v1/sessions/{token}/trials/{trial['id']}/response",
+        json={"ratings": ratings, "watched_ms": 1500, "dropped_frames": 2,
+              "client_shown_at": "2026-12-12T10:00:00+01:00", **extra},
+    )
+
+
+def _journey(client: TestClient, slug: str, worker: str) -> list[tuple[int, Any]]:
+    """Sign up, download each stimulus twice (a cache fill, then a hit), answer, complete.
+
+    What is seen, less what differs between two participants by design (ids, which gaits).
+    """
+    seen: list[tuple[int, Any]] = []
+    created = _sign_up(client, slug, worker)
+    session = created.json()
+    shape = {k: v for k, v in session.items() if k not in ("token", "trials")}
+    shape["trials"] = sorted(
+        (t["kind"], str(t["items"]), str(t["instruction"]), t["answered"], str(t["answer"]))
+        for t in session["trials"]
+    )
+    seen.append((created.status_code, shape))
+    for trial in session["trials"]:
+        for _ in range(2):
+            stimulus = client.get(trial["stimulus_url"])
+            seen.append((stimulus.status_code, sorted(stimulus.headers.keys())))
+        answered = _answer(client, session["token"], trial)
+        seen.append((answered.status_code, {k: v for k, v in answered.json().items()
+                                             if k not in ("received_at", "trial_id")}))
+    done = client.post(f"/api/v1/sessions/{session['token']}/complete")
+    seen.append((done.status_code, done.json()))
+    return seen
+
+
+def _rows(client: TestClient, worker: str) -> dict[str, Any]:
+    with client.app.state.sessionmaker() as db:  # type: ignore[attr-defined]
+        participant = db.scalars(select(Participant).where(Participant.worker_id == worker)).one()
+        trials = db.scalars(select(Trial).where(Trial.participant_id == participant.id)
+                            .order_by(Trial.position)).all()
+        answers = db.scalars(select(Answer).where(Answer.participant_id == participant.id)
+                             .order_by(Answer.trial_id)).all()
+        # The stored JSON text itself, not only what it parses to.
+        cast = "CAST(ratings AS TEXT)"
+        raw = db.execute(text(f"SELECT {cast} FROM answer WHERE participant_id = :p "
+                              "ORDER BY trial_id"), {"p": participant.id}).scalars().all()
+        shown = [a.client_shown_at for a in answers]
+    return {
+        "participant": _columns(participant),
+        "trials": sorted(str(_columns(t)) for t in trials),
+        "answers": sorted(str(_columns(a)) for a in answers),
+        "ratings_text": sorted(raw),
+        "client_shown_at": shown,
+        "timestamps_aware": all(a.received_at.tzinfo is not None for a in answers),
+    }
+
+
+def _columns(row: Any) -> dict[str, Any]:
+    return {c.key: getattr(row, c.key) for c in row.__table__.columns if c.key not in _VOLATILE}
+
+
+def test_the_lane_serves_a_journey_exactly_as_the_reference_routes_do(
+    lane: TestClient, reference: TestClient, slug: str
+) -> None:
+    through_reference = _journey(reference, slug, "REF")
+    before = _counts(lane)
+    through_lane = _journey(lane, slug, "LANE")
+    served, handed_on = _counts(lane)
+
+    assert through_lane == through_reference
+    assert _rows(lane, "LANE") == _rows(reference, "REF")
+    trials = len(through_lane[0][1]["trials"])
+    # Every request of the common case was the lane's, but a stimulus download that found
+    # the cache empty (balanced allocation gave this participant other gaits than the first):
+    # the reference route built it, and the second download of each was the lane's.
+    grew = {name: served[name] - before[0][name] for name in served}
+    assert grew == {"sign_up": 1, "answer": trials, "complete": 1, "stimulus": grew["stimulus"]}
+    assert trials <= grew["stimulus"] <= 2 * trials
+    misses = handed_on["stimulus"] - before[1]["stimulus"]
+    assert grew["stimulus"] + misses == 2 * trials
+    assert {k: v for k, v in handed_on.items() if k != "stimulus"} == {
+        k: v for k, v in before[1].items() if k != "stimulus"}
+    assert getattr(reference.app.state, "participant_lane", None) is None  # type: ignore[attr-defined]
+
+
+def test_every_request_the_lane_does_not_serve_gets_the_reference_answer(
+    lane: TestClient, reference: TestClient, slug: str
+) -> None:
+    token = _sign_up(lane, slug, "EDGE").json()["token"]
+    trials = lane.get(f"/api/v1/sessions/{token}").json()["trials"]
+    first, second = trials[0], trials[1]
+    assert _answer(lane, token, first).status_code == 201
+    bad_json = b'{"ratings": {"dominant": 4,}, "watched_ms": 1}'
+    cases: list[tuple[str, Callable[[TestClient], Any]]] = [
+        ("duplicate", lambda c: _answer(c, token, first)),
+        ("conflict", lambda c: _answer(c, token, first, dict.fromkeys(RATINGS, 1))),
+        ("unknown token", lambda c: _answer(c, "x" * 43, second)),
+        ("short token", lambda c: _answer(c, "abc", second)),
+        ("not this session's trial", lambda c: _answer(c, token, {**second, "id": 2**31 - 1})),
+        ("trial id out of range", lambda c: _answer(c, token, {**second, "id": 2**31})),
+        ("rating off the scale", lambda c: _answer(c, token, second, {**RATINGS, "dominant": 9})),
+        ("unknown item", lambda c: _answer(c, token, second, {**RATINGS, "bold": 3})),
+        ("extra field", lambda c: _answer(c, token, second, extra_field=1)),
+        ("negative watch time", lambda c: _answer(c, token, second, watched_ms=-1)),
+        ("malformed JSON", lambda c: c.post(
+            f"/api/v1/sessions/{token}/trials/{second['id']}/response", content=bad_json,
+            headers={"content-type": "application/json"})),
+        ("no content type", lambda c: c.post(
+            f"/api/v1/sessions/{token}/trials/{second['id']}/response",
+            content=b'{"ratings": {}, "watched_ms": 1}')),
+        ("body over the limit", lambda c: c.post(
+            f"/api/v1/sessions/{token}/trials/{second['id']}/response",
+            content=b'{"ratings": {}, "watched_ms": 1, "pad": "' + b"x" * 20_000 + b'"}',
+            headers={"content-type": "application/json"})),
+        ("unknown study", lambda c: _sign_up(c, "no-such-study", "W9")),
+        ("sign-up with a bad platform", lambda c: c.post(
+            f"/api/v1/studies/{slug}/sessions", json={"platform": "fax", "worker_id": "W"})),
+        ("completing too early", lambda c: c.post(f"/api/v1/sessions/{token}/complete")),
+        ("completing an unknown session", lambda c: c.post("/api/v1/sessions/zzz/complete")),
+        ("unknown stimulus", lambda c: c.get("/api/v1/stimuli/2147483647.json")),
+        ("stimulus id out of range", lambda c: c.get("/api/v1/stimuli/2147483648.json")),
+    ]
+    for name, send in cases:
+        served_before, handed_before = _counts(lane)
+        expected = send(reference)
+        got = send(lane)
+        assert (got.status_code, got.json()) == (expected.status_code, expected.json()), name
+        assert got.status_code >= 200, name
+        served_after, handed_after = _counts(lane)
+        assert sum(handed_after.values()) == sum(handed_before.values()) + 1, name
+        assert served_after == served_before, name
+    # The duplicate and the conflict left the first answer as it was.
+    with lane.app.state.sessionmaker() as db:  # type: ignore[attr-defined]
+        stored = db.scalars(select(Answer).where(Answer.trial_id == first["id"])).all()
+    assert [dict(a.ratings) for a in stored] == [AGREE if first["kind"] != "rating" else RATINGS]
+
+
+def test_a_lane_that_would_wait_for_a_lock_hands_the_request_on(
+    lane: TestClient, slug: str, database_kind: str
+) -> None:
+    token = _sign_up(lane, slug, "LOCK").json()["token"]
+    trial = lane.get(f"/api/v1/sessions/{token}").json()["trials"][0]
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    held = threading.Event()
+
+    def hold_the_lock() -> None:
+        # SQLite: this process' write lock; PostgreSQL: the participant's row.
+        with session_scope(app_state.sessionmaker) as db:
+            if database_kind == "postgres":
+                db.execute(select(Participant).where(Participant.worker_id == "LOCK")
+                           .with_for_update())
+            held.set()
+            time.sleep(0.5)
+
+    holder = threading.Thread(target=hold_the_lock)
+    holder.start()
+    assert held.wait(10)
+    _, handed_before = _counts(lane)
+    started = time.monotonic()
+    response = _answer(lane, token, trial)
+    holder.join(10)
+    assert response.status_code == 201, response.text
+    # The reference path waited for the lock in a worker thread, then stored the answer.
+    assert time.monotonic() - started >= 0.3
+    _, handed_after = _counts(lane)
+    assert handed_after["answer"] == handed_before["answer"] + 1
+    with app_state.sessionmaker() as db:
+        assert db.scalars(select(Answer).where(Answer.trial_id == trial["id"])).one()
