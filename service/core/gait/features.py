@@ -2,11 +2,11 @@
 
 ``compute_features(gait)`` gives the vector F in the order of ``FEATURE_NAMES``;
 ``compute_features_many(gaits)`` computes many at once, batching gaits of equal length and frame
-rate. Per batch: the frames rearranged joint- and component-major (``to_components``), the
-per-frame arithmetic of features 1-27 in one compiled pass (``frame_kernels.frame_values``), then
-whole-array numpy for the arctangents, the means over frames and the foot strikes (28-29), so
-numpy's per-call overhead is paid per batch, not per gait. Batched and one-by-one results are
-equal bit for bit.
+rate. Every feature of a batch, one gait or many, is one call of a compiled kernel
+(``frame_kernels.gait_features``: the per-frame arithmetic, the arctangents, numpy's pairwise
+means over frames and the foot strikes of features 28-29), so a single gait costs no numpy
+call per feature. Each gait is computed on its own, so batched and one-by-one results are equal
+bit for bit.
 """
 
 from __future__ import annotations
@@ -17,14 +17,8 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
-from service.core.gait.footstrikes import (
-    fill_components,
-    heading_xz,
-    stride_and_cycle_components,
-    to_components,
-)
-from service.core.gait.frame_kernels import VALUE_ROWS as _ROW
-from service.core.gait.frame_kernels import frame_values
+from service.core.gait.footstrikes import finish_speed_rule, rule_parameters
+from service.core.gait.frame_kernels import gait_features
 from service.core.gait.gait import N_JOINTS, Gait
 
 __all__ = [
@@ -72,16 +66,9 @@ N_FEATURES: Final = len(FEATURE_NAMES)
 # Bump when any feature's definition changes, so stored feature vectors can be recomputed.
 FEATURE_VERSION: Final = "1"
 
-# Gaits are stacked into batches of about this many frames: big enough to amortise numpy's
-# per-call overhead, small enough for the working arrays to stay in the CPU cache.
+# Gaits are stacked into batches of about this many frames: the kernel's working arrays stay
+# in the CPU cache.
 _BATCH_FRAMES = 4800
-
-
-def _over_time(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Mean over the last (time) axis: what ``a.mean(axis=-1)`` computes, bit for bit (the same
-    pairwise sum divided by the count), without ``mean``'s per-call Python overhead, which adds
-    up over the means of a batch."""
-    return np.asarray(np.add.reduce(a, axis=-1) / a.shape[-1])
 
 
 def features_from_frames(frames: NDArray[np.float64], fps: float) -> NDArray[np.float64]:
@@ -122,80 +109,16 @@ def features_from_frames(frames: NDArray[np.float64], fps: float) -> NDArray[np.
     fallbacks for clips shorter than a gait cycle; never NaN).
     """
     single = frames.ndim == 3
-    out = _features_from_components(to_components(frames[None] if single else frames), fps)
+    out = _features_of_batch(frames[None] if single else frames, fps)
     return out[0].copy() if single else out
 
 
-def _features_from_components(q: NDArray[np.float64], fps: float) -> NDArray[np.float64]:
-    """``features_from_frames`` on frames already in the (16, 3, N, T) layout; returns (N, 29)."""
-    n_gaits, n_frames = q.shape[2:]
-    out = np.empty((N_FEATURES, n_gaits))
-    step_speed = np.empty((2, n_gaits, n_frames - 1))
-    _frame_features(q, fps, out, step_speed)
-    _gait_cycle_features(q, fps, out, step_speed)
-    return np.ascontiguousarray(out.T)
-
-
-def _gait_cycle_features(
-    q: NDArray[np.float64],
-    fps: float,
-    out: NDArray[np.float64],
-    step_speed: NDArray[np.float64],
-) -> None:
-    """Features 28-29 (stride length, gait-cycle time) into rows 27-28 of ``out`` (29, N)."""
-    stride, cycle, _ = stride_and_cycle_components(q, fps, step_speed=step_speed)
-    out[27] = stride
-    out[28] = cycle
-
-
-def _frame_features(
-    q: NDArray[np.float64],
-    fps: float,
-    out: NDArray[np.float64],
-    step_speed: NDArray[np.float64],
-) -> None:
-    """Features 1-27 (the per-frame means) into rows 0-26 of ``out`` (29, N), and the feet's
-    speed per step |p[t+1] - p[t]| fps, (left, right), into ``step_speed`` (2, N, T - 1).
-
-    The per-frame arithmetic is one compiled pass (``frame_kernels.frame_values``); the means,
-    arctangents and unit conversions are whole-array numpy calls.
-    """
-    n_gaits, n_frames = q.shape[2:]
-    fx, fz = heading_xz(q)
-    values, speed, accel, jerk = frame_values(q, fx, fz)
-
-    # 1, 7-10: volume and distances; 11-12: triangle areas |(b - a) x (c - a)| / 2.
-    out[0] = _over_time(values[_ROW["volume"]])
-    out[6:10] = _over_time(values[_ROW["dist_rhand"] : _ROW["dist_lfoot"] + 1])
-    out[10:12] = 0.5 * _over_time(values[_ROW["area_hands_neck"] : _ROW["area_feet_root"] + 1])
-
-    # 2-6. angles atan2(|a x b|, a . b): the shoulder triangle's three corners share |u x w|;
-    # head against the back atan2(|head x back|, -(head . back)); the trunk's tilt from the
-    # vertical atan2(|back_xz|, back_y).
-    angles = np.empty((5, n_gaits, n_frames))
-    np.arctan2(
-        values[_ROW["sin_shoulders"]],
-        values[_ROW["cos_neck"] : _ROW["cos_lshoulder"] + 1],
-        out=angles[:3],
-    )
-    np.arctan2(
-        values[_ROW["sin_head_back"] : _ROW["back_horizontal"] + 1],
-        values[_ROW["cos_head_back"] : _ROW["back_vertical"] + 1],
-        out=angles[3:],
-    )
-    mean_angles = np.degrees(_over_time(angles))
-    out[1:4] = mean_angles[:3]
-    out[5] = mean_angles[3]
-    out[4] = mean_angles[4]
-
-    # 13-27. mean magnitudes of the unscaled differences, scaled once:
-    # mean|D^n p| fps^n = mean|D^n p fps^n|. A clip too short for an order observed no change.
-    for order, magnitude in enumerate((speed, accel, jerk), start=1):
-        rows = slice(12 + 5 * (order - 1), 17 + 5 * (order - 1))
-        out[rows] = _over_time(magnitude) * fps**order if n_frames > order else 0.0
-    # The feet's speed per step (rows 4 and 3 of ``speed``: left foot, right foot) serves the
-    # foot strikes rather than being computed again.
-    np.multiply(speed[4:2:-1], fps, out=step_speed)
+def _features_of_batch(frames: NDArray[np.float64], fps: float) -> NDArray[np.float64]:
+    """``features_from_frames`` of (N, T, 16, 3) frames; returns (N, 29)."""
+    out, method, speed_inputs = gait_features(frames, fps, rule_parameters(fps, frames.shape[1]))
+    # Gaits whose stride falls back to Alexander's relation get it from numpy (a view: in place).
+    finish_speed_rule(out[:, 27], out[:, 28], method, speed_inputs)
+    return out
 
 
 def compute_features(gait: Gait) -> NDArray[np.float64]:
@@ -241,11 +164,13 @@ def compute_features_many(
         size = batch_size if batch_size is not None else max(1, _BATCH_FRAMES // n_frames)
         for start in range(0, len(members), size):
             chunk = members[start : start + size]
-            # Straight into the computing layout, gait by gait: no stacked copy.
-            q = np.empty((N_JOINTS, 3, len(chunk), n_frames))
-            for k, i in enumerate(chunk):
-                fill_components(q, k, items[i].frames)
-            out[chunk] = _features_from_components(q, fps)
+            if len(chunk) == 1:  # a view of the gait's frames, no copy
+                frames = items[chunk[0]].frames[None]
+            else:
+                frames = np.empty((len(chunk), n_frames, N_JOINTS, 3))
+                for k, i in enumerate(chunk):
+                    frames[k] = items[i].frames
+            out[chunk] = _features_of_batch(frames, fps)
     return out
 
 

@@ -1,11 +1,24 @@
 """Foot strikes, stride length and gait-cycle time (features 28 and 29 of METHOD.md section 3).
 
-Everything here works on a batch of equally long clips, ``frames`` of shape (N, T, 16, 3), so
-that many gaits cost a handful of numpy calls rather than a Python loop per frame or per gait.
+Everything here works on a batch of equally long clips, ``frames`` of shape (N, T, 16, 3).
+The rules are documented in ``stride_and_cycle_batch`` and computed twice:
+
+* compiled (``frame_kernels.stride_and_cycle``, numba): one pass per foot in time, what the
+  public functions and the features use. A single gait costs a few microseconds, where the
+  numpy version pays some sixty whole-array calls;
+* in whole-array numpy (``stride_and_cycle_numpy``, ``foot_strikes_numpy``): the reference
+  the compiled version is tested against, bit for bit (same strikes, same stride and cycle
+  values, same rule).
+
+One deliberate difference: numpy computes the heading of the fallback rules over every gait of
+the batch at once, so one gait whose hips coincide in plan view in some frame changes how the
+others' headings are normalised (hypot instead of a square root, a last-bit difference); the
+compiled version decides this per gait, so that a gait's values never depend on its batch.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Final
@@ -13,6 +26,7 @@ from typing import Final
 import numpy as np
 from numpy.typing import NDArray
 
+from service.core.gait import frame_kernels
 from service.core.gait.gait import JOINT_INDEX, Gait
 
 __all__ = [
@@ -21,10 +35,15 @@ __all__ = [
     "detect_foot_strikes",
     "estimate_gait_cycle",
     "fill_components",
+    "finish_speed_rule",
+    "foot_strikes",
+    "foot_strikes_numpy",
     "heading_xz",
+    "rule_parameters",
     "sliding_min",
     "stride_and_cycle_batch",
     "stride_and_cycle_components",
+    "stride_and_cycle_numpy",
     "to_components",
 ]
 
@@ -323,7 +342,7 @@ def _strikes(
 def stride_and_cycle_batch(
     frames: NDArray[np.float64], fps: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
-    """Stride length and gait-cycle time of a batch of equally long clips.
+    """Stride length and gait-cycle time of a batch of equally long clips (compiled).
 
     Parameters
     ----------
@@ -371,8 +390,83 @@ def stride_and_cycle_batch(
 
     Every value is finite for every valid gait.
     """
+    frames = np.asarray(frames, dtype=np.float64)
+    stride, cycle, method, speed_inputs, _ = frame_kernels.stride_and_cycle(
+        frames, fps, rule_parameters(fps, frames.shape[1])
+    )
+    finish_speed_rule(stride, cycle, method, speed_inputs)
+    return stride, cycle, method.astype(np.intp)
+
+
+def stride_and_cycle_numpy(
+    frames: NDArray[np.float64], fps: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
+    """``stride_and_cycle_batch`` in whole-array numpy: the reference of the compiled version."""
+    return stride_and_cycle_components(to_components(frames), fps)
+
+
+@functools.lru_cache(maxsize=256)
+def rule_parameters(fps: float, n_frames: int) -> NDArray[np.float64]:
+    """The thresholds of the rules at this frame rate and clip length, in the slots of
+    ``frame_kernels.RULE_SLOTS`` (window sizes in frames, as ``_strikes`` derives them).
+
+    Cached (a request's gait has the frame rate and length of many others), so read-only."""
+    values = {
+        "ground_half": max(1, math.ceil(GROUND_WINDOW_S * fps)),
+        "local_min_half": max(1, math.ceil(LOCAL_MIN_S * fps)),
+        "settle_reach": max(1, math.ceil(SETTLE_S * fps)),
+        "lift_rank": math.ceil(0.95 * (n_frames - 1)),
+        "min_separation_frames": MIN_SEPARATION_S * fps,
+        "ground_band": GROUND_BAND,
+        "lift_band": LIFT_BAND,
+        "slow_fraction": SLOW_FRACTION,
+        "min_lift": MIN_LIFT,
+        "min_alternation": MIN_ALTERNATION,
+        "tie_tolerance": TIE_TOLERANCE,
+        "standing_speed": STANDING_SPEED,
+        "scale_step": _SCALE_STEP,
+    }
+    params = np.array([values[slot] for slot in frame_kernels.RULE_SLOTS], dtype=np.float64)
+    params.flags.writeable = False
+    return params
+
+
+def finish_speed_rule(
+    stride: NDArray[np.float64],
+    cycle: NDArray[np.float64],
+    method: NDArray[np.int64],
+    speed_inputs: NDArray[np.float64],
+) -> None:
+    """Fill in stride and cycle of the gaits whose rule is "speed" (Alexander's relation), in
+    place, from the compiled rules' (leg length, root speed): with numpy's ``power``, as the
+    numpy version computes it (a SIMD ``power`` may round differently from libm's ``pow``)."""
+    todo = method == CYCLE_METHODS.index("speed")
+    if not todo.any():
+        return
+    safe_h, safe_v = speed_inputs[0, todo], speed_inputs[1, todo]
+    alexander = 2.3 * safe_h * (safe_v**2 / (GRAVITY * safe_h)) ** 0.3
+    stride[todo] = alexander
+    cycle[todo] = alexander / safe_v
+
+
+def foot_strikes(
+    frames: NDArray[np.float64], fps: float
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    """Every strike of a batch (N, T, 16, 3) as (foot, gait, landing frame, lowest frame),
+    foot-major, then gait, then time: rule 1 of ``stride_and_cycle_batch``, compiled."""
+    frames = np.asarray(frames, dtype=np.float64)
+    strikes = frame_kernels.stride_and_cycle(
+        frames, fps, rule_parameters(fps, frames.shape[1]), with_strikes=True
+    )[4].astype(np.intp)
+    return strikes[0], strikes[1], strikes[2], strikes[3]
+
+
+def foot_strikes_numpy(
+    frames: NDArray[np.float64], fps: float
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    """``foot_strikes`` in whole-array numpy: the reference of the compiled version."""
     q = to_components(frames)
-    return stride_and_cycle_components(q, fps)
+    return _strikes(q[_FEET_PAIR], fps, _leg_length(q, _SCALE_STEP))
 
 
 def stride_and_cycle_components(
@@ -382,7 +476,7 @@ def stride_and_cycle_components(
     *,
     step_speed: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.intp]]:
-    """``stride_and_cycle_batch`` on frames already in the layout of ``to_components``.
+    """``stride_and_cycle_numpy`` on frames already in the layout of ``to_components``.
 
     ``forward`` is the per-frame heading from ``heading_xz(q)``, and ``step_speed`` the feet's
     speed per step, |p[t+1] - p[t]| fps of (left foot, right foot) in shape (2, N, T - 1), if
@@ -476,8 +570,7 @@ def detect_foot_strikes(gait: Gait) -> dict[str, NDArray[np.intp]]:
     The rule is step 1 of ``stride_and_cycle_batch`` (METHOD.md section 3: a strike is a frame
     where the foot's height reaches a local minimum while its speed is low).
     """
-    q = to_components(gait.frames[None])
-    foot_i, _, frame_i, _ = _strikes(q[_FEET_PAIR], gait.fps, _leg_length(q, _SCALE_STEP))
+    foot_i, _, frame_i, _ = foot_strikes(gait.frames[None], gait.fps)
     return {"left": frame_i[foot_i == 0], "right": frame_i[foot_i == 1]}
 
 

@@ -15,6 +15,7 @@ compute a feature.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 from typing import Any, Final
 
@@ -23,7 +24,14 @@ from numpy.typing import NDArray
 
 from service.core.gait.gait import JOINT_INDEX
 
-__all__ = ["N_VALUE_ROWS", "VALUE_ROWS", "frame_values"]
+__all__ = [
+    "N_VALUE_ROWS",
+    "RULE_SLOTS",
+    "VALUE_ROWS",
+    "frame_values",
+    "gait_features",
+    "stride_and_cycle",
+]
 
 _J = JOINT_INDEX
 # Rows of the per-frame ``values`` array.
@@ -182,7 +190,589 @@ def _frame_values_py(
                         jerk[k, n, t] = math.sqrt(s3)
 
 
-_compiled: Callable[..., None] | None = None
+# ---------------------------------------------------------------------------------------------
+# Helpers of the whole-gait kernels below. The kernels call them through the ``_jit_*`` names,
+# which ``_kernels()`` binds to their compiled versions before compiling a caller (numba
+# resolves a called global when it compiles the caller).
+
+
+def _block_sum_py(a: NDArray[np.float64], start: int, n: int) -> float:
+    """numpy's sum of a block of at most 128 values: sequential below 8 values, else eight
+    interleaved accumulators combined pairwise, then the remainder sequentially."""
+    if n < 8:
+        res = 0.0
+        for i in range(start, start + n):
+            res += a[i]
+        return res
+    r0 = a[start]
+    r1 = a[start + 1]
+    r2 = a[start + 2]
+    r3 = a[start + 3]
+    r4 = a[start + 4]
+    r5 = a[start + 5]
+    r6 = a[start + 6]
+    r7 = a[start + 7]
+    stop = start + n - n % 8
+    i = start + 8
+    while i < stop:
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < start + n:
+        res += a[i]
+        i += 1
+    return res
+
+
+def _pairwise_sum_py(a: NDArray[np.float64], start: int, n: int) -> float:
+    """sum(a[start : start + n]) exactly as ``np.add.reduce`` adds a contiguous row: numpy's
+    pairwise summation, blocks of at most 128 values (``_block_sum``) added up by halving the
+    row (each half a multiple of 8 long). The halving is numpy's recursion, unrolled onto an
+    explicit stack (numba's cache does not load recursive functions reliably)."""
+    if n <= 128:
+        return _jit_block_sum(a, start, n)
+    # Frames of the unrolled recursion: a range, how far its two halves are, the left half's sum.
+    starts = np.empty(64, dtype=np.int64)
+    sizes = np.empty(64, dtype=np.int64)
+    stages = np.empty(64, dtype=np.int64)
+    lefts = np.empty(64)
+    starts[0], sizes[0], stages[0] = start, n, 0
+    top = 1
+    returned = 0.0
+    while top > 0:
+        k = top - 1
+        size = sizes[k]
+        if size <= 128:
+            returned = _jit_block_sum(a, starts[k], size)
+            top -= 1
+            continue
+        half = size // 2
+        half -= half % 8
+        if stages[k] == 0:  # sum the left half first
+            stages[k] = 1
+            starts[top], sizes[top], stages[top] = starts[k], half, 0
+            top += 1
+        elif stages[k] == 1:  # then the right half
+            lefts[k] = returned
+            stages[k] = 2
+            starts[top], sizes[top], stages[top] = starts[k] + half, size - half, 0
+            top += 1
+        else:
+            returned = lefts[k] + returned
+            top -= 1
+    return returned
+
+
+def _row_mean_py(a: NDArray[np.float64]) -> float:
+    """``np.add.reduce(a) / a.size`` of a contiguous 1-D array, bit for bit."""
+    return _jit_pairwise_sum(a, 0, a.size) / a.size
+
+
+def _nan_min_py(a: float, b: float) -> float:
+    """``np.minimum(a, b)``: NaN when either is NaN."""
+    return a if (a <= b or a != a) else b
+
+
+def _nan_max_py(a: float, b: float) -> float:
+    """``np.maximum(a, b)``: NaN when either is NaN."""
+    return a if (a >= b or a != a) else b
+
+
+def _sliding_min_py(a: NDArray[np.float64], half: int, out: NDArray[np.float64]) -> None:
+    """out[t] = min(a[t - half : t + half + 1]), the window clipped at the ends; NaN when the
+    window holds a NaN (``footstrikes.sliding_min``). van Herk / Gil-Werman: on the row padded
+    with ``half`` +inf at each end, blocks of w = 2 half + 1 samples get running minima from
+    their left and from their right, and each window is one block's right part and the next
+    block's left part, so three comparisons per sample whatever the window."""
+    n = a.size
+    width = 2 * half + 1
+    size = n + 2 * half
+    padded = np.full(size, np.inf)
+    padded[half : half + n] = a
+    from_left = np.empty(size)
+    from_right = np.empty(size)
+    for first in range(0, size, width):
+        last = min(first + width, size) - 1
+        from_left[first] = padded[first]
+        for i in range(first + 1, last + 1):
+            from_left[i] = _jit_nan_min(from_left[i - 1], padded[i])
+        from_right[last] = padded[last]
+        for i in range(last - 1, first - 1, -1):
+            from_right[i] = _jit_nan_min(from_right[i + 1], padded[i])
+    for t in range(n):
+        out[t] = _jit_nan_min(from_right[t], from_left[t + width - 1])
+
+
+def _leg_length_py(frames: NDArray[np.float64], n: int, step: int) -> float:
+    """``footstrikes._leg_length`` of gait n: the mean hip-to-foot distance of both legs over
+    every step-th frame."""
+    n_frames = frames.shape[1]
+    count = (n_frames + step - 1) // step
+    lengths = np.empty(count)
+    per_leg = np.empty(2)
+    for side in range(2):
+        hip = _LEFT_HIP if side == 0 else _RIGHT_HIP
+        foot = _LEFT_FOOT if side == 0 else _RIGHT_FOOT
+        for k in range(count):
+            t = k * step
+            dx = frames[n, t, hip, 0] - frames[n, t, foot, 0]
+            dy = frames[n, t, hip, 1] - frames[n, t, foot, 1]
+            dz = frames[n, t, hip, 2] - frames[n, t, foot, 2]
+            lengths[k] = math.sqrt((dx * dx + dy * dy) + dz * dz)
+        per_leg[side] = _jit_row_mean(lengths)
+    return (per_leg[0] + per_leg[1]) / 2.0
+
+
+def _heading_py(
+    frames: NDArray[np.float64], n: int, fx: NDArray[np.float64], fz: NDArray[np.float64]
+) -> None:
+    """``footstrikes.heading_xz`` of gait n into fx[n], fz[n]: (-d_z, d_x) / |d| with
+    d = left_hip - right_hip; when a frame's hips coincide in plan view, the shoulders stand in
+    for them there (and then every frame's |d| is taken with hypot, as numpy does), and +z
+    where those coincide too."""
+    n_frames = frames.shape[1]
+    lh, rh = _LEFT_HIP, _RIGHT_HIP
+    any_bad = False
+    for t in range(n_frames):
+        dx = frames[n, t, lh, 0] - frames[n, t, rh, 0]
+        dz = frames[n, t, lh, 2] - frames[n, t, rh, 2]
+        norm = math.sqrt(dx * dx + dz * dz)
+        if norm <= 1e-9:
+            any_bad = True
+        fx[n, t] = -dz / norm
+        fz[n, t] = dx / norm
+    if not any_bad:
+        return
+    for t in range(n_frames):
+        dx = frames[n, t, lh, 0] - frames[n, t, rh, 0]
+        dz = frames[n, t, lh, 2] - frames[n, t, rh, 2]
+        if math.sqrt(dx * dx + dz * dz) <= 1e-9:
+            dx = frames[n, t, _LEFT_SHOULDER, 0] - frames[n, t, _RIGHT_SHOULDER, 0]
+            dz = frames[n, t, _LEFT_SHOULDER, 2] - frames[n, t, _RIGHT_SHOULDER, 2]
+        norm = math.hypot(dx, dz)
+        if norm <= 1e-9:
+            dx, dz, norm = 1.0, 0.0, 1.0
+        fx[n, t] = -dz / norm
+        fz[n, t] = dx / norm
+
+
+# Slots of the parameter vector of the foot-strike rule (``footstrikes._rule_parameters``): the
+# thresholds stay defined, and documented, in ``footstrikes``.
+RULE_SLOTS: Final = (
+    "ground_half",
+    "local_min_half",
+    "settle_reach",
+    "lift_rank",
+    "min_separation_frames",
+    "ground_band",
+    "lift_band",
+    "slow_fraction",
+    "min_lift",
+    "min_alternation",
+    "tie_tolerance",
+    "standing_speed",
+    "scale_step",
+)
+_P_GROUND, _P_LOCAL, _P_REACH, _P_RANK, _P_SEPARATION = 0, 1, 2, 3, 4
+_P_GROUND_BAND, _P_LIFT_BAND, _P_SLOW, _P_MIN_LIFT = 5, 6, 7, 8
+_P_ALTERNATION, _P_TIE, _P_STANDING, _P_SCALE_STEP = 9, 10, 11, 12
+# Values of ``method`` (the index into ``footstrikes.CYCLE_METHODS``).
+_STRIKES, _FOOT_DISTANCE, _SPEED, _STANDING = 0, 1, 2, 3
+
+
+def _foot_strikes_py(
+    frames: NDArray[np.float64],
+    n: int,
+    foot: int,
+    step_speed: NDArray[np.float64],
+    leg_length: float,
+    params: NDArray[np.float64],
+    landing: NDArray[np.int64],
+    lowest: NDArray[np.int64],
+) -> int:
+    """The strikes of one foot of gait n (``footstrikes._strikes`` for one row): their landing
+    and lowest frames into ``landing``/``lowest``; returns how many. ``step_speed`` is that
+    foot's |p[t+1] - p[t]| fps, (T - 1,)."""
+    n_frames = frames.shape[1]
+    joint = _LEFT_FOOT if foot == 0 else _RIGHT_FOOT
+    height = np.empty(n_frames)
+    speed = np.empty(n_frames)
+    for t in range(n_frames):
+        height[t] = frames[n, t, joint, 1]
+    speed[0] = step_speed[0]
+    speed[n_frames - 1] = step_speed[n_frames - 2]
+    for t in range(1, n_frames - 1):
+        speed[t] = _jit_nan_min(step_speed[t - 1], step_speed[t])
+
+    ground = np.empty(n_frames)
+    lowest_near = np.empty(n_frames)
+    _jit_sliding_min(height, min(int(params[_P_GROUND]), n_frames), ground)
+    _jit_sliding_min(height, min(int(params[_P_LOCAL]), n_frames), lowest_near)
+    lift = np.empty(n_frames)
+    for t in range(n_frames):
+        lift[t] = height[t] - ground[t]
+    rank = int(params[_P_RANK])
+    span = np.partition(lift, rank)[rank]
+    span = _jit_nan_max(span, params[_P_MIN_LIFT] * leg_length)
+    near_limit = params[_P_GROUND_BAND] * span
+    lift_limit = params[_P_LIFT_BAND] * span
+    mean_speed = _jit_row_mean(step_speed)
+    slow_limit = params[_P_SLOW] * mean_speed
+    slowest = np.empty(n_frames)
+    _jit_sliding_min(speed, int(params[_P_REACH]), slowest)
+
+    # One pass in time: candidates (lowest within the window, near the ground, coming to rest),
+    # each needing a swinging frame since the previous candidate; its landing is the start of
+    # the settled run that holds it.
+    count = 0
+    previous_candidate = -1
+    latest_swing = -1
+    run_start = -1
+    for t in range(n_frames):
+        near = lift[t] <= near_limit
+        if lift[t] > lift_limit or (speed[t] > mean_speed and not near):
+            latest_swing = t
+        settled = near and speed[t] <= slow_limit
+        if settled and (t == 0 or not (lift[t - 1] <= near_limit and speed[t - 1] <= slow_limit)):
+            run_start = t
+        if not (height[t] <= lowest_near[t] and near and slowest[t] <= slow_limit):
+            continue
+        if latest_swing > previous_candidate:
+            landing[count] = run_start if settled else t
+            lowest[count] = t
+            count += 1
+        previous_candidate = t
+
+    # A landing too soon after the previous strike's (kept or not) is a second dip of a stance.
+    kept = 0
+    previous_landing = -1
+    for k in range(count):
+        this_landing = landing[k]
+        too_soon = k > 0 and this_landing - previous_landing < params[_P_SEPARATION]
+        previous_landing = this_landing
+        if too_soon:
+            continue
+        landing[kept] = this_landing
+        lowest[kept] = lowest[k]
+        kept += 1
+    return kept
+
+
+def _gait_cycle_py(
+    frames: NDArray[np.float64],
+    fps: float,
+    params: NDArray[np.float64],
+    step_speed: NDArray[np.float64],
+    fx: NDArray[np.float64],
+    fz: NDArray[np.float64],
+    stride: NDArray[np.float64],
+    cycle: NDArray[np.float64],
+    method: NDArray[np.int64],
+    speed_inputs: NDArray[np.float64],
+    strikes: NDArray[np.int64],
+) -> int:
+    """Features 28-29 of each gait (``footstrikes.stride_and_cycle_batch``'s rules), into
+    ``stride``, ``cycle`` and ``method`` (N,).
+
+    ``step_speed`` (2, N, T - 1) holds the feet's |p[t+1] - p[t]| fps (left, right) and fx, fz
+    (N, T) the heading. For a gait whose rule is "speed", ``speed_inputs[:, n]`` receives the
+    leg length and root speed of Alexander's relation, which the caller evaluates with numpy's
+    ``power`` (so that the value is numpy's to the bit); stride and cycle are left unset there.
+    When ``strikes`` (4, capacity) has room, it receives (foot, gait, landing, lowest) of every
+    strike, foot-major then gait then time; returns the number of strikes.
+    """
+    n_gaits = frames.shape[0]
+    n_frames = frames.shape[1]
+    landing = np.empty(n_frames, dtype=np.int64)
+    lowest = np.empty(n_frames, dtype=np.int64)
+    pairs = np.zeros(n_gaits)
+    stride_sum = np.zeros(n_gaits)
+    cycle_sum = np.zeros(n_gaits)
+    scale = np.empty(n_gaits)
+    for n in range(n_gaits):
+        scale[n] = _jit_leg_length(frames, n, int(params[_P_SCALE_STEP]))
+    n_strikes = 0
+    # Foot-major, then gait: the order in which numpy's bincount adds up each gait's pairs.
+    for foot in range(2):
+        joint = _LEFT_FOOT if foot == 0 else _RIGHT_FOOT
+        for n in range(n_gaits):
+            count = _jit_foot_strikes(
+                frames, n, foot, step_speed[foot, n], scale[n], params, landing, lowest
+            )
+            for k in range(count):
+                if n_strikes < strikes.shape[1]:
+                    strikes[0, n_strikes] = foot
+                    strikes[1, n_strikes] = n
+                    strikes[2, n_strikes] = landing[k]
+                    strikes[3, n_strikes] = lowest[k]
+                n_strikes += 1
+                if k == 0:
+                    continue
+                dx = frames[n, lowest[k], joint, 0] - frames[n, lowest[k - 1], joint, 0]
+                dz = frames[n, lowest[k], joint, 2] - frames[n, lowest[k - 1], joint, 2]
+                pairs[n] += 1.0
+                stride_sum[n] += math.hypot(dx, dz)
+                cycle_sum[n] += (landing[k] - landing[k - 1]) / fps
+    distance = np.empty(n_frames)
+    root_step = np.empty(n_frames - 1)
+    for n in range(n_gaits):
+        if pairs[n] > 0:
+            stride[n] = stride_sum[n] / pairs[n]
+            cycle[n] = cycle_sum[n] / pairs[n]
+            method[n] = _STRIKES
+            continue
+        _jit_gait_cycle_fallback(
+            frames, n, fps, params, fx, fz, distance, root_step, stride, cycle, method, speed_inputs
+        )
+    return n_strikes
+
+
+def _gait_cycle_fallback_py(
+    frames: NDArray[np.float64],
+    n: int,
+    fps: float,
+    params: NDArray[np.float64],
+    fx: NDArray[np.float64],
+    fz: NDArray[np.float64],
+    distance: NDArray[np.float64],
+    root_step: NDArray[np.float64],
+    stride: NDArray[np.float64],
+    cycle: NDArray[np.float64],
+    method: NDArray[np.int64],
+    speed_inputs: NDArray[np.float64],
+) -> None:
+    """Rules 2-4 of ``stride_and_cycle_batch`` for gait n, which has no pair of strikes."""
+    n_frames = frames.shape[1]
+    leg_length = _jit_leg_length(frames, n, 1)
+    lf, rf = _LEFT_FOOT, _RIGHT_FOOT
+    highest_d = -np.inf
+    lowest_d = np.inf
+    for t in range(n_frames):
+        d = (frames[n, t, lf, 0] - frames[n, t, rf, 0]) * fx[n, t] + (
+            frames[n, t, lf, 2] - frames[n, t, rf, 2]
+        ) * fz[n, t]
+        distance[t] = d
+        highest_d = _jit_nan_max(highest_d, d)
+        lowest_d = _jit_nan_min(lowest_d, d)
+    # Each extremum is the centre of the frames tied with it; a true extremum touches neither end.
+    tolerance = params[_P_TIE] * leg_length
+    high_limit = highest_d - tolerance
+    low_limit = lowest_d + tolerance
+    high_first, high_last, low_first, low_last = -1, -1, -1, -1
+    for t in range(n_frames):
+        if distance[t] >= high_limit:
+            high_last = t
+            if high_first < 0:
+                high_first = t
+        if distance[t] <= low_limit:
+            low_last = t
+            if low_first < 0:
+                low_first = t
+    # No tied frame at all (a NaN extremum): numpy's argmax of an all-False row gives 0 and T - 1.
+    if high_first < 0:
+        high_first, high_last = 0, n_frames - 1
+    if low_first < 0:
+        low_first, low_last = 0, n_frames - 1
+    interior = (
+        high_first > 0 and high_last < n_frames - 1 and low_first > 0 and low_last < n_frames - 1
+    )
+    swing = highest_d - lowest_d
+    if interior and swing >= params[_P_ALTERNATION] * leg_length:
+        half_cycle = abs((high_first + high_last) / 2.0 - (low_first + low_last) / 2.0) / fps
+        stride[n] = swing
+        cycle[n] = 2.0 * half_cycle
+        method[n] = _FOOT_DISTANCE
+        return
+    for t in range(n_frames - 1):
+        dx = frames[n, t + 1, _ROOT, 0] - frames[n, t, _ROOT, 0]
+        dz = frames[n, t + 1, _ROOT, 2] - frames[n, t, _ROOT, 2]
+        root_step[t] = math.sqrt(dx * dx + dz * dz)
+    root_speed = _jit_row_mean(root_step) * fps
+    if root_speed >= params[_P_STANDING]:
+        method[n] = _SPEED
+        speed_inputs[0, n] = _jit_nan_max(leg_length, 1e-9)
+        speed_inputs[1, n] = root_speed
+        return
+    stride[n] = 0.0
+    cycle[n] = 0.0
+    method[n] = _STANDING
+
+
+def _stride_and_cycle_py(
+    frames: NDArray[np.float64],
+    fps: float,
+    params: NDArray[np.float64],
+    stride: NDArray[np.float64],
+    cycle: NDArray[np.float64],
+    method: NDArray[np.int64],
+    speed_inputs: NDArray[np.float64],
+    strikes: NDArray[np.int64],
+) -> int:
+    """``_gait_cycle`` with the feet's step speeds and the heading computed here."""
+    n_gaits = frames.shape[0]
+    n_frames = frames.shape[1]
+    step_speed = np.empty((2, n_gaits, n_frames - 1))
+    for foot in range(2):
+        joint = _LEFT_FOOT if foot == 0 else _RIGHT_FOOT
+        for n in range(n_gaits):
+            for t in range(n_frames - 1):
+                dx = frames[n, t + 1, joint, 0] - frames[n, t, joint, 0]
+                dy = frames[n, t + 1, joint, 1] - frames[n, t, joint, 1]
+                dz = frames[n, t + 1, joint, 2] - frames[n, t, joint, 2]
+                step_speed[foot, n, t] = math.sqrt((dx * dx + dy * dy) + dz * dz) * fps
+    fx = np.empty((n_gaits, n_frames))
+    fz = np.empty((n_gaits, n_frames))
+    for n in range(n_gaits):
+        _jit_heading(frames, n, fx, fz)
+    return _jit_gait_cycle(
+        frames, fps, params, step_speed, fx, fz, stride, cycle, method, speed_inputs, strikes
+    )
+
+
+def _frame_stage_py(
+    frames: NDArray[np.float64],
+    fx: NDArray[np.float64],
+    fz: NDArray[np.float64],
+    values: NDArray[np.float64],
+    speed: NDArray[np.float64],
+    accel: NDArray[np.float64],
+    jerk: NDArray[np.float64],
+) -> None:
+    """The heading (fx, fz: (N, T)) and ``_frame_values`` of ``frames`` (N, T, 16, 3), run on
+    its (16, 3, N, T) view."""
+    for n in range(frames.shape[0]):
+        _jit_heading(frames, n, fx, fz)
+    _jit_frame_values(frames.transpose((2, 3, 0, 1)), fx, fz, values, speed, accel, jerk)
+
+
+def _feature_stage_py(
+    frames: NDArray[np.float64],
+    fps: float,
+    fps_powers: NDArray[np.float64],
+    params: NDArray[np.float64],
+    values: NDArray[np.float64],
+    angles: NDArray[np.float64],
+    speed: NDArray[np.float64],
+    accel: NDArray[np.float64],
+    jerk: NDArray[np.float64],
+    fx: NDArray[np.float64],
+    fz: NDArray[np.float64],
+    out: NDArray[np.float64],
+    method: NDArray[np.int64],
+    speed_inputs: NDArray[np.float64],
+) -> None:
+    """All 29 features of each gait into ``out`` (N, 29), from ``_frame_stage``'s arrays and
+    the five angles per frame (5, N, T; in the order of feature columns 2, 3, 4, 6, 5).
+
+    The means are numpy's pairwise sums, ``fps_powers`` holds fps, fps**2 and fps**3 as Python
+    computes them, and features 28-29 are ``_gait_cycle``. A gait whose stride rule is "speed"
+    is finished by the caller (see ``_gait_cycle``).
+    """
+    n_gaits = frames.shape[0]
+    n_frames = frames.shape[1]
+    moving = len(_MOVING)
+    for n in range(n_gaits):
+        out[n, 0] = _jit_row_mean(values[0, n])
+        for k in range(4):  # distances of the hands and feet to the root
+            out[n, 6 + k] = _jit_row_mean(values[11 + k, n])
+        for k in range(2):  # the two triangle areas, |(b - a) x (c - a)| / 2
+            out[n, 10 + k] = 0.5 * _jit_row_mean(values[2 + k, n])
+        for k in range(3):  # the shoulder triangle's corners
+            out[n, 1 + k] = _jit_row_mean(angles[k, n]) * _DEGREES_PER_RADIAN
+        out[n, 5] = _jit_row_mean(angles[3, n]) * _DEGREES_PER_RADIAN
+        out[n, 4] = _jit_row_mean(angles[4, n]) * _DEGREES_PER_RADIAN
+        for k in range(moving):
+            out[n, 12 + k] = _jit_row_mean(speed[k, n]) * fps_powers[0] if n_frames > 1 else 0.0
+            out[n, 17 + k] = _jit_row_mean(accel[k, n]) * fps_powers[1] if n_frames > 2 else 0.0
+            out[n, 22 + k] = _jit_row_mean(jerk[k, n]) * fps_powers[2] if n_frames > 3 else 0.0
+
+    # The feet's speed per step (rows 4 and 3 of ``speed``: left foot, right foot) serves the
+    # foot strikes rather than being computed again.
+    step_speed = np.empty((2, n_gaits, n_frames - 1))
+    for n in range(n_gaits):
+        for t in range(n_frames - 1):
+            step_speed[0, n, t] = speed[4, n, t] * fps
+            step_speed[1, n, t] = speed[3, n, t] * fps
+    stride = np.empty(n_gaits)
+    cycle = np.empty(n_gaits)
+    no_strikes = np.empty((4, 0), dtype=np.int64)
+    _jit_gait_cycle(
+        frames, fps, params, step_speed, fx, fz, stride, cycle, method, speed_inputs, no_strikes
+    )
+    for n in range(n_gaits):
+        out[n, 27] = stride[n]
+        out[n, 28] = cycle[n]
+
+
+# np.degrees multiplies by this constant (numpy's rad2deg: x * (180 / pi)).
+_DEGREES_PER_RADIAN: Final = 180.0 / math.pi
+_LEFT_HIP: Final = _J["left_hip"]
+_RIGHT_HIP: Final = _J["right_hip"]
+
+# Compiled versions, bound by ``_kernels()``; the kernels above call these names.
+_jit_block_sum: Any = None
+_jit_pairwise_sum: Any = None
+_jit_row_mean: Any = None
+_jit_nan_min: Any = None
+_jit_nan_max: Any = None
+_jit_sliding_min: Any = None
+_jit_leg_length: Any = None
+_jit_heading: Any = None
+_jit_frame_values: Any = None
+_jit_foot_strikes: Any = None
+_jit_gait_cycle_fallback: Any = None
+_jit_gait_cycle: Any = None
+_jit_stride_and_cycle: Any = None
+_jit_frame_stage: Any = None
+_jit_feature_stage: Any = None
+_build_lock = threading.Lock()
+
+
+def _kernels() -> None:
+    """Compile (or load from numba's cache) every kernel of this module, callees first."""
+    global _jit_block_sum, _jit_pairwise_sum, _jit_row_mean, _jit_nan_min, _jit_nan_max
+    global _jit_sliding_min, _jit_leg_length, _jit_heading, _jit_frame_values, _jit_foot_strikes
+    global _jit_gait_cycle_fallback, _jit_gait_cycle, _jit_stride_and_cycle
+    global _jit_frame_stage, _jit_feature_stage
+    if _jit_feature_stage is not None:
+        return
+    with _build_lock:
+        if _jit_feature_stage is not None:
+            return
+        import numba
+
+        def jit(function: Callable[..., Any]) -> Any:
+            # numpy's error model: x / 0 is inf or NaN, as in the numpy version, not an error.
+            options: dict[str, Any] = {"nogil": True, "error_model": "numpy"}
+            try:
+                # Cached next to this file (or in the user's cache) so later processes load it.
+                return numba.njit(cache=True, **options)(function)
+            except RuntimeError:  # no writable cache location: compile in every process
+                return numba.njit(**options)(function)
+
+        _jit_block_sum = jit(_block_sum_py)
+        _jit_pairwise_sum = jit(_pairwise_sum_py)
+        _jit_row_mean = jit(_row_mean_py)
+        _jit_nan_min = jit(_nan_min_py)
+        _jit_nan_max = jit(_nan_max_py)
+        _jit_sliding_min = jit(_sliding_min_py)
+        _jit_leg_length = jit(_leg_length_py)
+        _jit_heading = jit(_heading_py)
+        _jit_frame_values = jit(_frame_values_py)
+        _jit_foot_strikes = jit(_foot_strikes_py)
+        _jit_gait_cycle_fallback = jit(_gait_cycle_fallback_py)
+        _jit_gait_cycle = jit(_gait_cycle_py)
+        _jit_stride_and_cycle = jit(_stride_and_cycle_py)
+        _jit_frame_stage = jit(_frame_stage_py)
+        # Bound last: it is the flag that the others are ready.
+        _jit_feature_stage = jit(_feature_stage_py)
 
 
 def frame_values(
@@ -207,23 +797,14 @@ def frame_values(
         |D p|, |D^2 p|, |D^3 p| (unscaled differences) of the right hand, left hand, head,
         right foot and left foot; a clip too short for an order gives an empty array.
     """
-    global _compiled
-    if _compiled is None:
-        import numba
-
-        try:
-            # Cached next to this file (or in the user's cache) so later processes load it.
-            _compiled = numba.njit(cache=True, nogil=True)(_frame_values_py)
-        except RuntimeError:  # no writable cache location: compile in every process instead
-            _compiled = numba.njit(nogil=True)(_frame_values_py)
+    _kernels()
     n_gaits, n_frames = q.shape[2:]
     values = np.empty((N_VALUE_ROWS, n_gaits, n_frames))
     moving = len(_MOVING)
     speed = np.empty((moving, n_gaits, max(n_frames - 1, 0)))
     accel = np.empty((moving, n_gaits, max(n_frames - 2, 0)))
     jerk = np.empty((moving, n_gaits, max(n_frames - 3, 0)))
-    kernel: Any = _compiled
-    kernel(
+    _jit_frame_values(
         np.ascontiguousarray(q),
         np.ascontiguousarray(fx),
         np.ascontiguousarray(fz),
@@ -233,3 +814,96 @@ def frame_values(
         jerk,
     )
     return values, speed, accel, jerk
+
+
+def _read_only(frames: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``frames`` as a C-contiguous, read-only float64 array: the one argument type the kernels
+    are compiled for (a ``Gait``'s frames already are; anything else is copied or viewed)."""
+    frames = np.ascontiguousarray(frames, dtype=np.float64)
+    if frames.flags.writeable:
+        frames = frames.view()
+        frames.flags.writeable = False
+    return frames
+
+
+def gait_features(
+    frames: NDArray[np.float64], fps: float, params: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+    """The 29 features of a batch (N, T, 16, 3), T >= 2, sharing one frame rate.
+
+    ``params`` is the foot-strike rule in the slots of ``RULE_SLOTS``. Returns the (N, 29)
+    features, the stride rule of each gait (index into ``footstrikes.CYCLE_METHODS``) and the
+    (2, N) inputs of Alexander's relation for the gaits whose rule is "speed", whose features
+    28-29 the caller still has to fill in.
+
+    Two kernels, and numpy's ``arctan2`` between them: numpy's vectorised arctangent is several
+    times faster than libm's ``atan2`` one value at a time (and the angles stay numpy's).
+    """
+    _kernels()
+    frames = _read_only(frames)
+    n_gaits, n_frames = frames.shape[:2]
+    moving = len(_MOVING)
+    fx = np.empty((n_gaits, n_frames))
+    fz = np.empty((n_gaits, n_frames))
+    values = np.empty((N_VALUE_ROWS, n_gaits, n_frames))
+    speed = np.empty((moving, n_gaits, max(n_frames - 1, 0)))
+    accel = np.empty((moving, n_gaits, max(n_frames - 2, 0)))
+    jerk = np.empty((moving, n_gaits, max(n_frames - 3, 0)))
+    _jit_frame_stage(frames, fx, fz, values, speed, accel, jerk)
+
+    # Angles atan2(|a x b|, a . b): the shoulder triangle's three corners share |u x w|; head
+    # against the back atan2(|head x back|, -(head . back)); the trunk's tilt from the vertical
+    # atan2(|back_xz|, back_y).
+    angles = np.empty((5, n_gaits, n_frames))
+    np.arctan2(
+        values[VALUE_ROWS["sin_shoulders"]],
+        values[VALUE_ROWS["cos_neck"] : VALUE_ROWS["cos_lshoulder"] + 1],
+        out=angles[:3],
+    )
+    np.arctan2(
+        values[VALUE_ROWS["sin_head_back"] : VALUE_ROWS["back_horizontal"] + 1],
+        values[VALUE_ROWS["cos_head_back"] : VALUE_ROWS["back_vertical"] + 1],
+        out=angles[3:],
+    )
+
+    out = np.empty((n_gaits, 29))
+    method = np.empty(n_gaits, dtype=np.int64)
+    speed_inputs = np.zeros((2, n_gaits))
+    fps_powers = np.array([fps**1, fps**2, fps**3])
+    _jit_feature_stage(
+        frames, fps, fps_powers, _read_only(params), values, angles, speed, accel, jerk, fx, fz,
+        out, method, speed_inputs,
+    )  # fmt: skip
+    return out, method, speed_inputs
+
+
+def stride_and_cycle(
+    frames: NDArray[np.float64],
+    fps: float,
+    params: NDArray[np.float64],
+    *,
+    with_strikes: bool = False,
+) -> tuple[
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.int64],
+    NDArray[np.float64],
+    NDArray[np.int64],
+]:
+    """Features 28-29 of a batch (N, T, 16, 3): (stride, cycle, method, speed_inputs, strikes).
+
+    As ``gait_features`` for those two columns; ``strikes`` is (4, S): foot, gait, landing
+    frame and lowest frame of every strike (empty unless ``with_strikes``).
+    """
+    _kernels()
+    n_gaits, n_frames = frames.shape[:2]
+    stride = np.empty(n_gaits)
+    cycle = np.empty(n_gaits)
+    method = np.empty(n_gaits, dtype=np.int64)
+    speed_inputs = np.zeros((2, n_gaits))
+    # A foot strikes at most once per frame.
+    strikes = np.empty((4, 2 * n_gaits * n_frames if with_strikes else 0), dtype=np.int64)
+    count = _jit_stride_and_cycle(
+        _read_only(frames), fps, _read_only(params), stride, cycle, method, speed_inputs, strikes
+    )
+    return stride, cycle, method, speed_inputs, strikes[:, :count]
