@@ -2,9 +2,11 @@
 
 The JSON body is read as bytes and parsed with orjson straight into numpy
 (``service.modeling.gait_payload``): validating ~14,000 floats through pydantic per element
-would cost more than the classification. The OpenAPI page still documents the body
-(``openapi_extra``). A multipart upload of motion files (BVH, or joint arrays) goes through the
-same importer as ``demeanor import``.
+would cost more than the classification. A binary body (``application/x-npy``: one ``.npy``
+array, ``fps`` and ``units`` in the query) is read in place by ``service.modeling.npy_payload``
+and answers exactly what the same gait sent as JSON answers. The OpenAPI page still documents
+the bodies (``openapi_extra``). A multipart upload of motion files (BVH, or joint arrays) goes
+through the same importer as ``demeanor import``.
 
 ``POST /api/v1/echo-size`` (``benchmark_router``) reads the body and answers its length: the
 benchmark floor that ``benchmarks/classify.py`` compares /classify against (same server, same
@@ -23,14 +25,16 @@ import orjson
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
-from starlette.datastructures import UploadFile
+from starlette.datastructures import QueryParams, UploadFile
 
 from service.core.gait import Gait, GaitValidationError
 from service.errors import Unprocessable
 from service.modeling.gait_minimum import CLASSIFY_MINIMUM
 from service.modeling.gait_payload import MAX_BATCH, GaitPayloadError, parse_classify_body
+from service.modeling.npy_payload import NPY_CONTENT_TYPE, gait_from_npy
 from service.modeling.serving import NO_MODEL_DETAIL, ActiveModelCache, LoadedModel
 from service.web.schemas.classify import (
+    CLASSIFY_QUERY_PARAMETERS,
     CLASSIFY_REQUEST_BODY,
     ClassifyAnswer,
     ClassifyBatchAnswer,
@@ -83,6 +87,15 @@ def _classify_json(model: LoadedModel, body: bytes) -> Any:
         if gait_id is not None:
             answer["id"] = gait_id
     return {"results": answers, "model": model.info()}
+
+
+def _classify_npy(model: LoadedModel, body: bytes, query: QueryParams) -> Any:
+    repeated = {key for key in query if len(query.getlist(key)) > 1}
+    try:
+        gait = gait_from_npy(body, query, repeated)
+    except GaitPayloadError as exc:
+        raise Unprocessable(str(exc)) from exc
+    return model.classify([gait])[0]
 
 
 def _load_upload(name: str, data: bytes, skeleton: str, units: str) -> Gait:
@@ -163,6 +176,9 @@ async def classify(request: Request) -> Response:
     metres, y up, at least 4 frames and 0.5 s (`CLASSIFY_MINIMUM`); optional `joint_names`
     (the 16 names in the order of the columns sent) and `units` (`m`, `cm`, `mm`, `in` or
     metres per unit). A batch is `{"gaits": [gait, ...]}`.
+    Binary: `Content-Type: application/x-npy`, the body one `.npy` file (`numpy.save`) of a
+    (T, 16, 3) float32 or float64 array, with `?fps=...` (required) and `&units=...` in the
+    query; the same answer as the same gait in JSON.
     Multipart: one or more `file` fields (BVH, .npy, .json, .csv) with optional `skeleton`
     and `units` fields, read by the same importer as `demeanor import`.
     """
@@ -175,6 +191,10 @@ async def classify(request: Request) -> Response:
     if content_type.startswith("multipart/form-data"):
         return _json(await _classify_multipart(request, model))
     body = await request.body()
+    if content_type.startswith(NPY_CONTENT_TYPE):
+        if len(body) <= INLINE_BODY_BYTES:
+            return _json(_classify_npy(model, body, request.query_params))
+        return _json(await run_in_threadpool(_classify_npy, model, body, request.query_params))
     if len(body) <= INLINE_BODY_BYTES:
         return _json(_classify_json(model, body))
     return _json(await run_in_threadpool(_classify_json, model, body))
@@ -186,7 +206,10 @@ for _path in ("/classify", "/api/v1/classify"):
         classify,
         methods=["POST"],
         summary="Classify the dominance of a gait",
-        openapi_extra={"requestBody": CLASSIFY_REQUEST_BODY},
+        openapi_extra={
+            "requestBody": CLASSIFY_REQUEST_BODY,
+            "parameters": CLASSIFY_QUERY_PARAMETERS,
+        },
         responses=_RESPONSES,
         response_class=Response,
         operation_id="classify" if _path == "/classify" else "classify_v1",

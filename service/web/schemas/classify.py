@@ -10,8 +10,10 @@ from service.core.classifier.extrapolation import EXTRAPOLATION_LIMIT
 from service.core.gait import JOINT_NAMES, MAX_FPS, MIN_FPS, N_JOINTS
 from service.modeling.gait_minimum import CLASSIFY_MINIMUM
 from service.modeling.gait_payload import MAX_BATCH, UNIT_FACTORS
+from service.modeling.npy_payload import NPY_CONTENT_TYPE
 
 __all__ = [
+    "CLASSIFY_QUERY_PARAMETERS",
     "CLASSIFY_REQUEST_BODY",
     "ClassifyAnswer",
     "ClassifyBatchAnswer",
@@ -130,6 +132,21 @@ CLASSIFY_REQUEST_BODY: dict[str, Any] = {
     "required": True,
     "content": {
         "application/json": {"schema": {"oneOf": [_GAIT, _BATCH]}},
+        NPY_CONTENT_TYPE: {
+            "schema": {
+                "type": "string",
+                "format": "binary",
+                "description": f"One .npy file (numpy.save, format 1.0-3.0) of a (frames, "
+                f"{N_JOINTS}, 3) float64 or float32 array (little- or big-endian, C or Fortran "
+                "order; never a pickle), joints in this order: "
+                + ", ".join(JOINT_NAMES)
+                + f"; {CLASSIFY_MINIMUM.describe()}. The capture rate is the query parameter "
+                "`fps` (required), the units the optional `units`. Answers exactly what the "
+                "same gait sent as JSON answers; a malformed header, dtype, shape or length, "
+                "a non-finite value, a missing or out-of-range fps or too few frames is a 422 "
+                "naming it.",
+            }
+        },
         "multipart/form-data": {
             "schema": {
                 "type": "object",
@@ -147,3 +164,27 @@ CLASSIFY_REQUEST_BODY: dict[str, Any] = {
         },
     },
 }
+
+# Query parameters of /classify: they carry what a binary (.npy) body cannot.
+CLASSIFY_QUERY_PARAMETERS: list[dict[str, Any]] = [
+    {
+        "name": "fps",
+        "in": "query",
+        "required": False,
+        "schema": {"type": "number", "minimum": MIN_FPS, "maximum": MAX_FPS},
+        "description": f"Capture rate in frames per second; required with an {NPY_CONTENT_TYPE} "
+        "body (a JSON body carries its own `fps`)",
+    },
+    {
+        "name": "units",
+        "in": "query",
+        "required": False,
+        "schema": {
+            "oneOf": [
+                {"type": "string", "enum": sorted(UNIT_FACTORS)},
+                {"type": "number", "exclusiveMinimum": 0, "description": "metres per unit"},
+            ]
+        },
+        "description": f"Units of the coordinates of an {NPY_CONTENT_TYPE} body (default metres)",
+    },
+]
