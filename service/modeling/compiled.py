@@ -20,20 +20,27 @@ the stacked support vectors of the five-level SVC, its SVR and the three-level S
 three, and each SVC's one-versus-one decisions are one product with a (SV, pairs) matrix of its
 dual coefficients.
 
+For serving, ``compile_model`` also packs the pair into an ``svm_kernel.SvmKernel`` (the same
+formulas in one numba call per request, about a tenth of this numpy version's cost for one
+gait) and attaches it as ``kernel``.
+
 Because this restates another module's internals, ``compile_model`` checks the compiled model
-against the estimators themselves on probe points spanning the training range, and returns
-None (serving then calls the estimators) if any prediction differs or any value is off by more
-than 1e-9.
+(and the kernel) against the estimators themselves on probe points spanning the training
+range, and returns None (serving then calls the estimators) if any prediction differs or any
+value is off by more than 1e-9 (a kernel that disagrees is left out, the numpy version kept).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+from service.modeling.svm_kernel import SvmKernel
 
 __all__ = ["CompiledModel", "compile_model"]
 
@@ -233,6 +240,8 @@ class CompiledModel:
     level5: _Classifier
     level3: _Classifier | None
     shared: _SharedKernel | None = None
+    # The same model as one compiled call (``svm_kernel``), when it agreed on the probes.
+    kernel: SvmKernel | None = None
 
     @classmethod
     def of(cls, level5: _Classifier, level3: _Classifier | None) -> CompiledModel:
@@ -276,20 +285,52 @@ def compile_model(level5: Any, level3: Any) -> CompiledModel | None:
             _Classifier.of(level5), _Classifier.of(level3) if level3 is not None else None
         )
         probes = _probes(level5)
-        levels, proba, score, levels3 = compiled.evaluate(probes)
-        agrees = (
-            np.array_equal(levels, level5.predict(probes))
-            and np.allclose(proba, level5.predict_proba(probes), rtol=0, atol=_TOLERANCE)
-            and np.allclose(score, level5.score_estimate(probes), rtol=0, atol=_TOLERANCE)
-            and (
-                level3 is None
-                or (levels3 is not None and np.array_equal(levels3, level3.predict(probes)))
-            )
-        )
+        agrees = _agrees(compiled.evaluate(probes), level5, level3, probes)
     except (AttributeError, ValueError, IndexError, TypeError) as exc:
         logger.warning("model not compiled (%s); serving through the estimators", exc)
         return None
     if not agrees:
         logger.warning("compiled model disagrees with the estimators; serving through them")
         return None
-    return compiled
+    try:
+        kernel = SvmKernel.of(level5, level3, compiled.level5.centres)
+        out = kernel.evaluate(probes)
+        classes3 = level3.classes_ if level3 is not None else None
+        kernel_agrees = _agrees(
+            (
+                level5.classes_[out.level5],
+                out.proba,
+                out.score,
+                classes3[out.level3] if classes3 is not None else None,
+            ),
+            level5,
+            level3,
+            probes,
+        )
+    except (AttributeError, ValueError, IndexError, TypeError) as exc:
+        logger.warning("SVM kernel not built (%s); serving the numpy version", exc)
+        return compiled
+    if not kernel_agrees:
+        logger.warning("SVM kernel disagrees with the estimators; serving the numpy version")
+        return compiled
+    return dataclasses.replace(compiled, kernel=kernel)
+
+
+def _agrees(
+    evaluated: tuple[NDArray[Any], NDArray[np.float64], NDArray[np.float64] | None, Any],
+    level5: Any,
+    level3: Any,
+    probes: NDArray[np.float64],
+) -> bool:
+    """Do (levels, probabilities, scores, three-level levels) equal the estimators' on probes?"""
+    levels, proba, score, levels3 = evaluated
+    return bool(
+        np.array_equal(levels, level5.predict(probes))
+        and np.allclose(proba, level5.predict_proba(probes), rtol=0, atol=_TOLERANCE)
+        and score is not None
+        and np.allclose(score, level5.score_estimate(probes), rtol=0, atol=_TOLERANCE)
+        and (
+            level3 is None
+            or (levels3 is not None and np.array_equal(levels3, level3.predict(probes)))
+        )
+    )

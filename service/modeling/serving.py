@@ -8,6 +8,7 @@ every other process without a restart, at the cost of one tiny query per interva
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import threading
 import time
@@ -31,6 +32,7 @@ from service.db.repositories import models as model_rows
 from service.errors import ServiceUnavailable, Unprocessable
 from service.modeling.compiled import CompiledModel, compile_model
 from service.modeling.gait_minimum import CLASSIFY_MINIMUM
+from service.modeling.svm_kernel import SvmOutputs
 
 __all__ = [
     "ARTIFACT_FORMAT",
@@ -97,6 +99,9 @@ class LoadedModel:
                 f"feature {FEATURE_NAMES[column]} of gait {row} is not finite; expected a walk "
                 "with joint positions in metres"
             )
+        kernel = self.compiled.kernel if self.compiled is not None else None
+        if kernel is not None:
+            return self._answers_from_kernel(features, kernel.evaluate(features))
         if self.compiled is not None:
             levels, proba, raw_scores, levels3 = self.compiled.evaluate(features)
         else:
@@ -123,6 +128,50 @@ class LoadedModel:
                 }
             )
         self._add_range_warnings(features, answers)
+        return answers
+
+    @functools.cached_property
+    def _labels(self) -> tuple[list[str], list[str] | None, list[tuple[str, int]]]:
+        """(five-level class names, three-level class names, (level, probability column or -1)
+        for each of LEVELS5): what every answer built from the kernel's indices needs."""
+        classes5 = [str(c) for c in self.level5.classes_]
+        classes3 = [str(c) for c in self.level3.classes_] if self.level3 is not None else None
+        columns = [(name, classes5.index(name) if name in classes5 else -1) for name in LEVELS5]
+        return classes5, classes3, columns
+
+    def _answers_from_kernel(
+        self, features: NDArray[np.float64], out: SvmOutputs
+    ) -> list[dict[str, Any]]:
+        """``classify_features``'s answers from the compiled SVMs' index arrays."""
+        classes5, classes3, columns = self._labels
+        answers = []
+        for level_index, level3_index, proba, score in zip(
+            out.level5.tolist(),
+            out.level3.tolist(),
+            out.proba.tolist(),
+            out.score.tolist(),
+            strict=True,
+        ):
+            level = classes5[level_index]
+            answers.append(
+                {
+                    "level": level,
+                    "level3": classes3[level3_index]
+                    if classes3 is not None
+                    else LEVEL3_OF_LEVEL5[level],
+                    "probabilities": {
+                        name: proba[column] if column >= 0 else 0.0 for name, column in columns
+                    },
+                    "score": score,
+                    "warnings": [],
+                }
+            )
+        # The kernel measured each gait's largest |x'|: only the rare flagged gaits are worded.
+        flagged = np.flatnonzero(out.extent > EXTRAPOLATION_LIMIT)
+        if flagged.size:
+            worded = range_warnings(self.level5, features[flagged], FEATURE_NAMES)
+            for row, lines in zip(flagged.tolist(), worded, strict=True):
+                answers[row]["warnings"] = lines
         return answers
 
     def _add_range_warnings(
