@@ -33,6 +33,7 @@ from service.errors import ServiceUnavailable, Unprocessable
 from service.modeling.compiled import CompiledModel, compile_model
 from service.modeling.gait_minimum import CLASSIFY_MINIMUM
 from service.modeling.svm_kernel import SvmOutputs
+from service.modeling.warmup import warm_up
 
 __all__ = [
     "ARTIFACT_FORMAT",
@@ -99,9 +100,13 @@ class LoadedModel:
                 f"feature {FEATURE_NAMES[column]} of gait {row} is not finite; expected a walk "
                 "with joint positions in metres"
             )
+        return self._answers(features)
+
+    def _answers(self, features: NDArray[np.float64]) -> list[dict[str, Any]]:
+        """``classify_features`` of a (N, 29) matrix already known to be finite."""
         kernel = self.compiled.kernel if self.compiled is not None else None
         if kernel is not None:
-            return self._answers_from_kernel(features, kernel.evaluate(features))
+            return self._answers_from_kernel(features, kernel.evaluate(features, reuse=True))
         if self.compiled is not None:
             levels, proba, raw_scores, levels3 = self.compiled.evaluate(features)
         else:
@@ -167,10 +172,10 @@ class LoadedModel:
                 }
             )
         # The kernel measured each gait's largest |x'|: only the rare flagged gaits are worded.
-        flagged = np.flatnonzero(out.extent > EXTRAPOLATION_LIMIT)
-        if flagged.size:
+        flagged = [row for row, x in enumerate(out.extent.tolist()) if x > EXTRAPOLATION_LIMIT]
+        if flagged:
             worded = range_warnings(self.level5, features[flagged], FEATURE_NAMES)
-            for row, lines in zip(flagged.tolist(), worded, strict=True):
+            for row, lines in zip(flagged, worded, strict=True):
                 answers[row]["warnings"] = lines
         return answers
 
@@ -219,7 +224,7 @@ class LoadedModel:
                 f"{prefix}feature {FEATURE_NAMES[column]} is not finite (coordinates reach "
                 f"{extent:.3g}); expected a walk with joint positions in metres"
             )
-        answers = self.classify_features(features)
+        answers = self._answers(features)
         for answer in answers:
             answer["model"] = info
         return answers
@@ -253,6 +258,9 @@ def load_model_version(version: ModelVersion) -> LoadedModel:
             f"model version {version.id} holds {loaded.header.estimator}, not the five- and "
             "three-level classifiers; train again"
         )
+    # The kernels a request runs, loaded here rather than by the first request (a no-op once
+    # the app's start-up warm-up has done it).
+    warm_up()
     return LoadedModel(
         version_id=version.id,
         trained_at=version.trained_at,

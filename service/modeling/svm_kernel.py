@@ -320,19 +320,42 @@ class SvmKernel:
         arguments = (*five, float(level5.temperature_), *score_args, *three)
         return cls(arguments, n_classes)
 
-    def evaluate(self, features: NDArray[np.float64]) -> SvmOutputs:
-        """The answer arrays of a (N, n_features) feature matrix (finite values)."""
+    @classmethod
+    def placeholder(cls, n_features: int) -> SvmKernel:
+        """A kernel of two classes with one support vector each, every SVM present: nothing to
+        serve, but its arguments have the types of a fitted pair's, so evaluating it compiles
+        (or loads) exactly the kernel that serving runs (``warmup``)."""
+        support = np.zeros((2, n_features))
+        svc = (
+            np.zeros((2, n_features)),
+            support,
+            np.zeros(2),
+            1.0,
+            np.array([0, 1, 2], dtype=np.int64),
+            np.zeros((1, 2)),
+            np.zeros(1),
+        )
+        score = (
+            np.zeros(2),
+            np.zeros((2, n_features)),
+            support,
+            np.zeros(2),
+            1.0,
+            np.zeros(2),
+            0.0,
+        )
+        return cls((*svc, 1.0, *score, *svc), n_classes=2)
+
+    def evaluate(self, features: NDArray[np.float64], *, reuse: bool = False) -> SvmOutputs:
+        """The answer arrays of a (N, n_features) feature matrix (finite values).
+
+        With ``reuse`` the arrays are this thread's, overwritten by its next such call: for a
+        caller that reads them at once (a request), sparing six allocations per call.
+        """
         evaluate = _kernels()
         features = np.ascontiguousarray(features, dtype=np.float64)
         n_gaits = features.shape[0]
-        outputs = SvmOutputs(
-            level5=np.empty(n_gaits, dtype=np.int64),
-            proba=np.empty((n_gaits, self.n_classes)),
-            decision=np.empty((n_gaits, self.n_classes)),
-            score=np.empty(n_gaits),
-            level3=np.empty(n_gaits, dtype=np.int64),
-            extent=np.empty(n_gaits),
-        )
+        outputs = self._reused(n_gaits) if reuse else self._outputs(n_gaits)
         evaluate(
             features,
             *self.arguments,
@@ -344,3 +367,28 @@ class SvmKernel:
             outputs.extent,
         )
         return outputs
+
+    def _outputs(self, n_gaits: int) -> SvmOutputs:
+        return SvmOutputs(
+            level5=np.empty(n_gaits, dtype=np.int64),
+            proba=np.empty((n_gaits, self.n_classes)),
+            decision=np.empty((n_gaits, self.n_classes)),
+            score=np.empty(n_gaits),
+            level3=np.empty(n_gaits, dtype=np.int64),
+            extent=np.empty(n_gaits),
+        )
+
+    def _reused(self, n_gaits: int) -> SvmOutputs:
+        cache: dict[tuple[int, int], SvmOutputs] | None = getattr(_reused, "outputs", None)
+        if cache is None:
+            cache = _reused.outputs = {}
+        key = (n_gaits, self.n_classes)
+        outputs = cache.get(key)
+        if outputs is None:
+            if len(cache) >= 8:
+                cache.clear()
+            outputs = cache[key] = self._outputs(n_gaits)
+        return outputs
+
+
+_reused = threading.local()

@@ -116,8 +116,9 @@ def features_from_frames(frames: NDArray[np.float64], fps: float) -> NDArray[np.
 def _features_of_batch(frames: NDArray[np.float64], fps: float) -> NDArray[np.float64]:
     """``features_from_frames`` of (N, T, 16, 3) frames; returns (N, 29)."""
     out, method, speed_inputs = gait_features(frames, fps, rule_parameters(fps, frames.shape[1]))
-    # Gaits whose stride falls back to Alexander's relation get it from numpy (a view: in place).
-    finish_speed_rule(out[:, 27], out[:, 28], method, speed_inputs)
+    if speed_inputs is not None:
+        # Gaits whose stride falls back to Alexander's relation get it from numpy (in place).
+        finish_speed_rule(out[:, 27], out[:, 28], method, speed_inputs)
     return out
 
 
@@ -156,6 +157,8 @@ def compute_features_many(
     ):
         raise ValueError(f"batch_size is {batch_size!r}; expected a positive integer or None")
     items: Sequence[Gait] = list(gaits)
+    if len(items) == 1:  # the common case of a request: no grouping
+        return _features_of_batch(items[0].frames[None], items[0].fps)
     out = np.empty((len(items), N_FEATURES))
     groups: dict[tuple[int, float], list[int]] = {}
     for i, gait in enumerate(items):

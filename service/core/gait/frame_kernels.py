@@ -1,17 +1,25 @@
-"""Compiled per-frame arithmetic of the gait features (METHOD.md section 3, features 1-27).
+"""Compiled kernels of the 29 gait features (METHOD.md section 3), numba.
 
-One pass over each frame computes what the vectorised numpy version needed some fifty whole-array
-passes for: the heading-aligned bounding box, the four cross products and five dot products of
-the angles and areas, the distances to the root, and the speed, acceleration and jerk magnitudes.
+* ``frame_values``: one pass over each frame computes what the vectorised numpy version needed
+  some fifty whole-array passes for: the heading-aligned bounding box, the four cross products
+  and five dot products of the angles and areas, the distances to the root, and the speed,
+  acceleration and jerk magnitudes.
+* ``gait_features``: every feature of a batch in two kernel calls (the heading and the frame
+  values; then the means over frames and the foot strikes), with numpy's vectorised
+  ``arctan2`` between them.
+* ``stride_and_cycle``: the foot strikes and the stride/cycle rules of
+  ``footstrikes.stride_and_cycle_batch`` alone (their thresholds arrive as a parameter vector,
+  ``RULE_SLOTS``, so that they stay defined and documented in ``footstrikes``).
+
 Every value is computed with exactly the floating-point operations, in exactly the order, of the
-numpy expressions documented in ``service.core.gait.features`` (no fused multiply-add, no
-reassociation: numba compiles without fast-math), so the features are the same bit for bit. The
-means over frames, the arctangents and the foot strikes stay in numpy.
+numpy expressions they restate (no fused multiply-add, no reassociation: numba compiles without
+fast-math; means are numpy's pairwise sums, ``_pairwise_sum``), so the features are the same
+bit for bit as the numpy version's (tests: ``test_frame_kernels``, ``test_footstrikes_compiled``
+and the reference tests of the features).
 
 numba is imported on first use, so importing the gait package stays fast for commands that never
-compute a feature.
+compute a feature; ``service.modeling.warmup`` loads the kernels before a server needs them.
 """
-
 from __future__ import annotations
 
 import math
@@ -287,10 +295,38 @@ def _nan_max_py(a: float, b: float) -> float:
 
 def _sliding_min_py(a: NDArray[np.float64], half: int, out: NDArray[np.float64]) -> None:
     """out[t] = min(a[t - half : t + half + 1]), the window clipped at the ends; NaN when the
-    window holds a NaN (``footstrikes.sliding_min``). van Herk / Gil-Werman: on the row padded
-    with ``half`` +inf at each end, blocks of w = 2 half + 1 samples get running minima from
-    their left and from their right, and each window is one block's right part and the next
-    block's left part, so three comparisons per sample whatever the window."""
+    window holds a NaN (``footstrikes.sliding_min``).
+
+    The ends are padded with ``half`` +inf; the sparse table m_2s[i] = min(m_s[i], m_s[i + s])
+    is built in place up to the largest power of two s <= w = 2 half + 1, and each window is
+    covered by the two overlapping runs of s samples at its start and its end. Every pass is an
+    element-wise minimum over the row, which the compiler vectorises; a row holding a NaN takes
+    ``_sliding_min_nan`` instead, since a vector minimum does not propagate NaN.
+    """
+    n = a.size
+    has_nan = False
+    for t in range(n):
+        has_nan |= a[t] != a[t]
+    if has_nan:
+        _jit_sliding_min_nan(a, half, out)
+        return
+    width = 2 * half + 1
+    level = np.full(n + 2 * half, np.inf)
+    level[half : half + n] = a
+    span = 1
+    while 2 * span <= width:
+        for i in range(level.size - span):
+            level[i] = min(level[i], level[i + span])
+        span *= 2
+    second = width - span
+    for t in range(n):
+        out[t] = min(level[t], level[t + second])
+
+
+def _sliding_min_nan_py(a: NDArray[np.float64], half: int, out: NDArray[np.float64]) -> None:
+    """``_sliding_min`` for a row that holds NaN, propagating it. van Herk / Gil-Werman: on the
+    padded row, blocks of w samples get running minima from their left and from their right,
+    and each window is one block's right part and the next block's left part."""
     n = a.size
     width = 2 * half + 1
     size = n + 2 * half
@@ -667,13 +703,13 @@ def _feature_stage_py(
     out: NDArray[np.float64],
     method: NDArray[np.int64],
     speed_inputs: NDArray[np.float64],
-) -> None:
+) -> int:
     """All 29 features of each gait into ``out`` (N, 29), from ``_frame_stage``'s arrays and
     the five angles per frame (5, N, T; in the order of feature columns 2, 3, 4, 6, 5).
 
     The means are numpy's pairwise sums, ``fps_powers`` holds fps, fps**2 and fps**3 as Python
     computes them, and features 28-29 are ``_gait_cycle``. A gait whose stride rule is "speed"
-    is finished by the caller (see ``_gait_cycle``).
+    is finished by the caller (see ``_gait_cycle``); returns how many gaits need that.
     """
     n_gaits = frames.shape[0]
     n_frames = frames.shape[1]
@@ -706,9 +742,12 @@ def _feature_stage_py(
     _jit_gait_cycle(
         frames, fps, params, step_speed, fx, fz, stride, cycle, method, speed_inputs, no_strikes
     )
+    n_speed_rule = 0
     for n in range(n_gaits):
         out[n, 27] = stride[n]
         out[n, 28] = cycle[n]
+        n_speed_rule += method[n] == _SPEED
+    return n_speed_rule
 
 
 # np.degrees multiplies by this constant (numpy's rad2deg: x * (180 / pi)).
@@ -723,6 +762,7 @@ _jit_row_mean: Any = None
 _jit_nan_min: Any = None
 _jit_nan_max: Any = None
 _jit_sliding_min: Any = None
+_jit_sliding_min_nan: Any = None
 _jit_leg_length: Any = None
 _jit_heading: Any = None
 _jit_frame_values: Any = None
@@ -738,7 +778,8 @@ _build_lock = threading.Lock()
 def _kernels() -> None:
     """Compile (or load from numba's cache) every kernel of this module, callees first."""
     global _jit_block_sum, _jit_pairwise_sum, _jit_row_mean, _jit_nan_min, _jit_nan_max
-    global _jit_sliding_min, _jit_leg_length, _jit_heading, _jit_frame_values, _jit_foot_strikes
+    global _jit_sliding_min, _jit_sliding_min_nan, _jit_leg_length, _jit_heading
+    global _jit_frame_values, _jit_foot_strikes
     global _jit_gait_cycle_fallback, _jit_gait_cycle, _jit_stride_and_cycle
     global _jit_frame_stage, _jit_feature_stage
     if _jit_feature_stage is not None:
@@ -748,9 +789,9 @@ def _kernels() -> None:
             return
         import numba
 
-        def jit(function: Callable[..., Any]) -> Any:
+        def jit(function: Callable[..., Any], **extra: Any) -> Any:
             # numpy's error model: x / 0 is inf or NaN, as in the numpy version, not an error.
-            options: dict[str, Any] = {"nogil": True, "error_model": "numpy"}
+            options: dict[str, Any] = {"nogil": True, "error_model": "numpy", **extra}
             try:
                 # Cached next to this file (or in the user's cache) so later processes load it.
                 return numba.njit(cache=True, **options)(function)
@@ -760,8 +801,10 @@ def _kernels() -> None:
         _jit_block_sum = jit(_block_sum_py)
         _jit_pairwise_sum = jit(_pairwise_sum_py)
         _jit_row_mean = jit(_row_mean_py)
-        _jit_nan_min = jit(_nan_min_py)
-        _jit_nan_max = jit(_nan_max_py)
+        # Inlined where called: a call per comparison would cost more than the comparison.
+        _jit_nan_min = jit(_nan_min_py, inline="always")
+        _jit_nan_max = jit(_nan_max_py, inline="always")
+        _jit_sliding_min_nan = jit(_sliding_min_nan_py)
         _jit_sliding_min = jit(_sliding_min_py)
         _jit_leg_length = jit(_leg_length_py)
         _jit_heading = jit(_heading_py)
@@ -826,15 +869,66 @@ def _read_only(frames: NDArray[np.float64]) -> NDArray[np.float64]:
     return frames
 
 
+class _Workspace:
+    """The working arrays of ``gait_features`` for one batch shape, kept per thread and reused:
+    a request's gait has the shape of the last one, and warm, already allocated arrays save
+    the allocations and the cache misses of fresh ones."""
+
+    def __init__(self, n_gaits: int, n_frames: int) -> None:
+        moving = len(_MOVING)
+        self.fx = np.empty((n_gaits, n_frames))
+        self.fz = np.empty((n_gaits, n_frames))
+        self.values = np.empty((N_VALUE_ROWS, n_gaits, n_frames))
+        self.speed = np.empty((moving, n_gaits, max(n_frames - 1, 0)))
+        self.accel = np.empty((moving, n_gaits, max(n_frames - 2, 0)))
+        self.jerk = np.empty((moving, n_gaits, max(n_frames - 3, 0)))
+        self.angles = np.empty((5, n_gaits, n_frames))
+        self.method = np.empty(n_gaits, dtype=np.int64)
+        self.speed_inputs = np.zeros((2, n_gaits))
+        self.fps_powers = np.empty(3)
+        # The operands of the two arctan2 calls (views into ``values`` and ``angles``): the
+        # shoulder triangle's three corners share |u x w|; head against the back
+        # atan2(|head x back|, -(head . back)); the trunk's tilt atan2(|back_xz|, back_y).
+        rows = VALUE_ROWS
+        self.atan2_calls = (
+            (
+                self.values[rows["sin_shoulders"]],
+                self.values[rows["cos_neck"] : rows["cos_lshoulder"] + 1],
+                self.angles[:3],
+            ),
+            (
+                self.values[rows["sin_head_back"] : rows["back_horizontal"] + 1],
+                self.values[rows["cos_head_back"] : rows["back_vertical"] + 1],
+                self.angles[3:],
+            ),
+        )
+
+
+_workspaces = threading.local()
+
+
+def _workspace(n_gaits: int, n_frames: int) -> _Workspace:
+    """This thread's workspace for the shape, made on first use (a few shapes are kept)."""
+    spaces: dict[tuple[int, int], _Workspace] | None = getattr(_workspaces, "spaces", None)
+    if spaces is None:
+        spaces = _workspaces.spaces = {}
+    space = spaces.get((n_gaits, n_frames))
+    if space is None:
+        if len(spaces) >= 8:  # long clips of many lengths: keep memory bounded
+            spaces.clear()
+        space = spaces[(n_gaits, n_frames)] = _Workspace(n_gaits, n_frames)
+    return space
+
+
 def gait_features(
     frames: NDArray[np.float64], fps: float, params: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64] | None]:
     """The 29 features of a batch (N, T, 16, 3), T >= 2, sharing one frame rate.
 
     ``params`` is the foot-strike rule in the slots of ``RULE_SLOTS``. Returns the (N, 29)
-    features, the stride rule of each gait (index into ``footstrikes.CYCLE_METHODS``) and the
-    (2, N) inputs of Alexander's relation for the gaits whose rule is "speed", whose features
-    28-29 the caller still has to fill in.
+    features, the stride rule of each gait (index into ``footstrikes.CYCLE_METHODS``) and,
+    when some gait's rule is "speed", the (2, N) inputs of Alexander's relation for them
+    (whose features 28-29 the caller still has to fill in), else None.
 
     Two kernels, and numpy's ``arctan2`` between them: numpy's vectorised arctangent is several
     times faster than libm's ``atan2`` one value at a time (and the angles stay numpy's).
@@ -842,39 +936,21 @@ def gait_features(
     _kernels()
     frames = _read_only(frames)
     n_gaits, n_frames = frames.shape[:2]
-    moving = len(_MOVING)
-    fx = np.empty((n_gaits, n_frames))
-    fz = np.empty((n_gaits, n_frames))
-    values = np.empty((N_VALUE_ROWS, n_gaits, n_frames))
-    speed = np.empty((moving, n_gaits, max(n_frames - 1, 0)))
-    accel = np.empty((moving, n_gaits, max(n_frames - 2, 0)))
-    jerk = np.empty((moving, n_gaits, max(n_frames - 3, 0)))
-    _jit_frame_stage(frames, fx, fz, values, speed, accel, jerk)
-
-    # Angles atan2(|a x b|, a . b): the shoulder triangle's three corners share |u x w|; head
-    # against the back atan2(|head x back|, -(head . back)); the trunk's tilt from the vertical
-    # atan2(|back_xz|, back_y).
-    angles = np.empty((5, n_gaits, n_frames))
-    np.arctan2(
-        values[VALUE_ROWS["sin_shoulders"]],
-        values[VALUE_ROWS["cos_neck"] : VALUE_ROWS["cos_lshoulder"] + 1],
-        out=angles[:3],
+    space = _workspace(n_gaits, n_frames)
+    _jit_frame_stage(
+        frames, space.fx, space.fz, space.values, space.speed, space.accel, space.jerk
     )
-    np.arctan2(
-        values[VALUE_ROWS["sin_head_back"] : VALUE_ROWS["back_horizontal"] + 1],
-        values[VALUE_ROWS["cos_head_back"] : VALUE_ROWS["back_vertical"] + 1],
-        out=angles[3:],
-    )
-
+    for sine, cosine, angles in space.atan2_calls:
+        np.arctan2(sine, cosine, out=angles)
     out = np.empty((n_gaits, 29))
-    method = np.empty(n_gaits, dtype=np.int64)
-    speed_inputs = np.zeros((2, n_gaits))
-    fps_powers = np.array([fps**1, fps**2, fps**3])
-    _jit_feature_stage(
-        frames, fps, fps_powers, _read_only(params), values, angles, speed, accel, jerk, fx, fz,
-        out, method, speed_inputs,
+    space.fps_powers[:] = (fps**1, fps**2, fps**3)
+    n_speed_rule = _jit_feature_stage(
+        frames, fps, space.fps_powers, _read_only(params), space.values, space.angles,
+        space.speed, space.accel, space.jerk, space.fx, space.fz, out, space.method,
+        space.speed_inputs,
     )  # fmt: skip
-    return out, method, speed_inputs
+    method = space.method.copy()
+    return out, method, space.speed_inputs.copy() if n_speed_rule else None
 
 
 def stride_and_cycle(

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import tempfile
 import threading
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +35,7 @@ from service.modeling.gait_minimum import CLASSIFY_MINIMUM
 from service.modeling.gait_payload import MAX_BATCH, GaitPayloadError, parse_classify_body
 from service.modeling.npy_payload import NPY_CONTENT_TYPE, gait_from_npy
 from service.modeling.serving import NO_MODEL_DETAIL, ActiveModelCache, LoadedModel
+from service.modeling.warmup import start_warm_up
 from service.web.schemas.classify import (
     CLASSIFY_QUERY_PARAMETERS,
     CLASSIFY_REQUEST_BODY,
@@ -43,7 +46,15 @@ from service.web.schemas.classify import (
 
 __all__ = ["UPLOAD_SUFFIXES", "benchmark_router", "model_cache", "router"]
 
-router = APIRouter(tags=["classify"])
+@asynccontextmanager
+async def _warm_up_kernels(app: Any) -> AsyncIterator[None]:
+    """At app start, load the numba kernels of /classify in a background thread, so that the
+    first request does not pay seconds for them and the server answers meanwhile."""
+    start_warm_up()
+    yield
+
+
+router = APIRouter(tags=["classify"], lifespan=_warm_up_kernels)
 # Mounted by create_app only with Settings.benchmark_routes (DEMEANOR_BENCHMARK_ROUTES=true).
 benchmark_router = APIRouter(tags=["benchmark"])
 
