@@ -5,17 +5,23 @@ three-level classifiers fitted on 60 synthetic walks (engineer B's walker) label
 quintiles of a latent dominance of their walker parameters, stored and activated as a model
 version exactly as ``demeanor train`` stores one. Starts the real server (``uvicorn --factory
 service.web.app:create_app`` in a subprocess on 127.0.0.1, one worker, no embedded job worker),
-then drives two endpoints with the same body, a 300-frame gait at 30 fps as JSON:
+then drives two endpoints with each of two bodies of the same 300-frame gait at 30 fps: JSON
+(``application/json``) and binary (``application/x-npy``: the ``.npy`` bytes of the array,
+float32 by default, ``--npy-dtype float64`` for the full doubles; ``fps`` in the query):
 
 * ``POST /api/v1/echo-size``: reads the body and answers its length. The floor: everything a
   request costs on this server (HTTP, routing, receiving the body) except the classification.
   The route exists only on a server started with ``DEMEANOR_BENCHMARK_ROUTES=true``, which this
-  script sets for its own server; a production server answers 404 there.
-* ``POST /classify``: parse (orjson into numpy), validate, 29 features, both SVMs, the answer.
+  script sets for its own server; a production server answers 404 there. Each body is measured
+  against the floor receiving that same body (the npy body against the floor reading the npy
+  bytes, with the same headers and query).
+* ``POST /classify``: parse (the JSON scan, or the .npy header and ``frombuffer``), validate,
+  29 features, both SVMs, the answer.
 
 Closed loop: ``--clients`` threads, each with its own keep-alive connection, send requests back
-to back until ``--requests`` have been answered; the endpoints alternate in ``--rounds`` rounds
-after a warm-up, with the same client code, and the figures are per endpoint over all rounds.
+to back until ``--requests`` have been answered; the four (body, endpoint) pairs alternate in
+``--rounds`` rounds after a warm-up, with the same client code, and the figures are per pair
+over all rounds.
 The clients share the machine with the server, so their CPU per request is reported too: the
 standard library's ``http.client`` (the default) costs about 0.13 ms per request here, httpx
 (``--client httpx``, what earlier figures used) about 0.85 ms, more than the floor's server
@@ -33,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import http.client
+import io
 import json
 import os
 import platform
@@ -106,12 +113,22 @@ def store_model(url: str, *, n_gaits: int = 60, seed: int = 0) -> int:
         engine.dispose()
 
 
-def gait_body(n_frames: int, decimals: int | None) -> bytes:
+def gait_frames(n_frames: int) -> np.ndarray:
     gait = synthesize_walk(
         random_walker_params(np.random.default_rng(7)), n_frames=n_frames, fps=30.0, seed=7
     )
-    joints = gait.frames if decimals is None else np.round(gait.frames, decimals)
-    return orjson.dumps({"fps": gait.fps, "joints": joints.tolist()})
+    return np.asarray(gait.frames)
+
+
+def gait_body(frames: np.ndarray, decimals: int | None) -> bytes:
+    joints = frames if decimals is None else np.round(frames, decimals)
+    return orjson.dumps({"fps": 30.0, "joints": joints.tolist()})
+
+
+def npy_body(frames: np.ndarray, dtype: str) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, frames.astype(dtype), allow_pickle=False)
+    return buffer.getvalue()
 
 
 def free_port() -> int:
@@ -160,14 +177,21 @@ def process_cpu_s(pid: int) -> float | None:
 
 
 def drive(
-    base: str, path: str, body: bytes, *, requests: int, clients: int, client: str = "stdlib"
+    base: str,
+    path: str,
+    body: bytes,
+    *,
+    requests: int,
+    clients: int,
+    client: str = "stdlib",
+    content_type: str = "application/json",
 ) -> dict[str, Any]:
     """Closed loop: ``clients`` threads send until ``requests`` answers; latencies in ms."""
     remaining = [requests]
     lock = threading.Lock()
     latencies: list[float] = []
     errors: list[str] = []
-    headers = {"content-type": "application/json"}
+    headers = {"content-type": content_type}
 
     host, port = base.removeprefix("http://").rsplit(":", 1)
 
@@ -254,6 +278,31 @@ def measured(pid: int, base: str, path: str, body: bytes, **kwargs: Any) -> dict
     return run
 
 
+FLOOR = "/api/v1/echo-size"
+NPY_TYPE = "application/x-npy"
+
+
+def pair_figures(floor_runs: list[dict[str, Any]], classify_runs: list[dict[str, Any]]) -> Any:
+    """The summaries of one body's floor and /classify runs, and their ratios."""
+    floor = summarise(floor_runs)
+    classify = summarise(classify_runs)
+    ratio = float(classify["requests_per_s"] or 0) / float(floor["requests_per_s"] or 1)
+    cpu_floor = floor["server_cpu_ms_per_request"]
+    cpu_classify = classify["server_cpu_ms_per_request"]
+    cpu_ratio = cpu_floor / cpu_classify if cpu_floor and cpu_classify else None
+    return {
+        "classify": classify,
+        "floor_echo_size": floor,
+        "ratio_of_floor": ratio,
+        "server_cpu_ratio_of_floor": cpu_ratio,
+        # The classification's own server CPU: what /classify costs beyond reading the body.
+        "added_server_cpu_ms": None
+        if cpu_floor is None or cpu_classify is None
+        else cpu_classify - cpu_floor,
+        "meets_goal": ratio >= 0.70,
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--requests", type=int, default=400, help="per endpoint per round")
@@ -265,86 +314,92 @@ def main() -> int:
         "--client",
         choices=("stdlib", "httpx"),
         default="stdlib",
-        help="HTTP client of the load threads (same for both endpoints)",
+        help="HTTP client of the load threads (same for every endpoint)",
     )
     parser.add_argument(
         "--full-precision",
         action="store_true",
-        help="send float64 coordinates at 17 significant digits",
+        help="send float64 coordinates at 17 significant digits in the JSON body",
+    )
+    parser.add_argument(
+        "--npy-dtype",
+        choices=("float32", "float64"),
+        default="float32",
+        help="dtype of the .npy body's array",
     )
     args = parser.parse_args()
 
+    frames = gait_frames(args.frames)
+    bodies = {
+        "json": (gait_body(frames, None if args.full_precision else 5), "application/json", ""),
+        "npy": (npy_body(np.round(frames, 5), args.npy_dtype), NPY_TYPE, "?fps=30"),
+    }
+    runs: dict[tuple[str, str], list[dict[str, Any]]] = {
+        (name, path): [] for name in bodies for path in (FLOOR, "/classify")
+    }
     with tempfile.TemporaryDirectory(prefix="demeanor-bench-classify-") as folder:
         data_dir = Path(folder)
         url = f"sqlite:///{data_dir / 'bench.db'}"
         migrate(url)
         version_id = store_model(url)
-        body = gait_body(args.frames, None if args.full_precision else 5)
         port = free_port()
         server = start_server(url, data_dir, port)
         try:
             base = f"http://127.0.0.1:{port}"
-            check = httpx.post(
-                f"{base}/classify",
-                content=body,
-                headers={"content-type": "application/json"},
-                timeout=60,
-            )
-            check.raise_for_status()
-            if check.json()["model"]["id"] != version_id:
-                raise RuntimeError(f"the server answered with model {check.json()['model']}")
-            for path in ("/api/v1/echo-size", "/classify"):
-                drive(
-                    base, path, body, requests=args.warmup, clients=args.clients, client=args.client
+            answers = []
+            for body, content_type, query in bodies.values():
+                check = httpx.post(
+                    f"{base}/classify{query}",
+                    content=body,
+                    headers={"content-type": content_type},
+                    timeout=60,
                 )
-            floor_runs, classify_runs = [], []
-            for _ in range(args.rounds):
-                floor_runs.append(
-                    measured(
-                        server.pid,
-                        base,
-                        "/api/v1/echo-size",
-                        body,
-                        requests=args.requests,
-                        clients=args.clients,
-                        client=args.client,
-                    )
-                )
-                classify_runs.append(
-                    measured(
-                        server.pid,
-                        base,
-                        "/classify",
-                        body,
-                        requests=args.requests,
-                        clients=args.clients,
-                        client=args.client,
-                    )
-                )
+                check.raise_for_status()
+                if check.json()["model"]["id"] != version_id:
+                    raise RuntimeError(f"the server answered with model {check.json()['model']}")
+                answers.append(check.json()["level"])
+            if len(set(answers)) != 1:
+                raise RuntimeError(f"the JSON and npy bodies got different levels: {answers}")
+            for round_index in range(args.rounds + 1):
+                warm = round_index == 0  # the first pass is the warm-up, not measured
+                for (name, path), pair_runs in runs.items():
+                    body, content_type, query = bodies[name]
+                    kwargs: dict[str, Any] = {
+                        "clients": args.clients,
+                        "client": args.client,
+                        "content_type": content_type,
+                    }
+                    if warm:
+                        drive(base, path + query, body, requests=args.warmup, **kwargs)
+                    else:
+                        pair_runs.append(
+                            measured(
+                                server.pid,
+                                base,
+                                path + query,
+                                body,
+                                requests=args.requests,
+                                **kwargs,
+                            )
+                        )
         finally:
             server.terminate()
             server.wait(timeout=30)
 
-    floor = summarise(floor_runs)
-    classify = summarise(classify_runs)
-    ratio = float(classify["requests_per_s"] or 0) / float(floor["requests_per_s"] or 1)
-    cpu_floor = floor["server_cpu_ms_per_request"]
-    cpu_classify = classify["server_cpu_ms_per_request"]
-    cpu_ratio = cpu_floor / cpu_classify if cpu_floor and cpu_classify else None
+    pairs = {name: pair_figures(runs[(name, FLOOR)], runs[(name, "/classify")]) for name in bodies}
     figures = {
         "benchmark": "classify",
         "frames": args.frames,
-        "body_bytes": len(body),
+        "body_bytes": {name: len(body) for name, (body, _, _) in bodies.items()},
         "full_precision": args.full_precision,
+        "npy_dtype": args.npy_dtype,
         "clients": args.clients,
         "client": args.client,
         "rounds": args.rounds,
-        "classify": classify,
-        "floor_echo_size": floor,
-        "ratio_of_floor": ratio,
-        "server_cpu_ratio_of_floor": cpu_ratio,
+        "requests_per_round": args.requests,
+        "bodies": pairs,
         "goal_ratio": 0.70,
-        "meets_goal": ratio >= 0.70,
+        "meets_goal": {name: pair["meets_goal"] for name, pair in pairs.items()},
         "machine": {
             "cpus": os.cpu_count(),
             "python": platform.python_version(),
@@ -352,21 +407,30 @@ def main() -> int:
         },
     }
     print(
-        f"body: {args.frames} frames, {len(body):,} bytes; {args.clients} {args.client} clients, "
-        f"{args.rounds} rounds x {args.requests} requests per endpoint"
+        f"{args.frames} frames; {args.clients} {args.client} clients, {args.rounds} rounds x "
+        f"{args.requests} requests per endpoint and body; load average {os.getloadavg()[0]:.2f}"
     )
-    for name, figure in (("echo-size (floor)", floor), ("/classify", classify)):
-        cpu = figure["server_cpu_ms_per_request"]
+    for name, pair in pairs.items():
+        body, content_type, _ = bodies[name]
+        print(f"{name} body ({content_type}, {len(body):,} bytes):")
+        for label, figure in (
+            ("echo-size (floor)", pair["floor_echo_size"]),
+            ("/classify", pair["classify"]),
+        ):
+            cpu = figure["server_cpu_ms_per_request"]
+            print(
+                f"  {label:>18}: {figure['requests_per_s']:8.1f} req/s   "
+                f"p50 {figure['p50_ms']:6.2f} ms   p99 {figure['p99_ms']:6.2f} ms   server CPU "
+                + ("n/a" if cpu is None else f"{cpu:.3f} ms/request")
+                + f"   client CPU {figure['client_cpu_ms_per_request']:.2f} ms/request"
+            )
+        cpu_ratio = pair["server_cpu_ratio_of_floor"]
         print(
-            f"{name:>18}: {figure['requests_per_s']:8.1f} req/s   p50 {figure['p50_ms']:6.2f} ms"
-            f"   p99 {figure['p99_ms']:6.2f} ms   server CPU "
-            + ("n/a" if cpu is None else f"{cpu:.2f} ms/request")
-            + f"   client CPU {figure['client_cpu_ms_per_request']:.2f} ms/request"
+            f"  /classify at {100 * pair['ratio_of_floor']:.1f} % of the floor's requests/s "
+            "(goal: 70 %)"
+            + ("" if cpu_ratio is None else f"; by server CPU per request: {100 * cpu_ratio:.1f} %")
+            + ("; goal met" if pair["meets_goal"] else "; goal NOT met")
         )
-    print(
-        f"/classify at {100 * ratio:.1f} % of the floor's requests/s (goal: 70 %)"
-        + ("" if cpu_ratio is None else f"; by server CPU per request: {100 * cpu_ratio:.1f} %")
-    )
     print(json.dumps(figures))
     return 0
 
