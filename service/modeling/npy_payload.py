@@ -16,9 +16,11 @@ and dtype need. Every malformed case raises ``GaitPayloadError`` naming what was
 from __future__ import annotations
 
 import ast
+import functools
 import math
 import re
 import struct
+import urllib.parse
 from collections.abc import Mapping
 from typing import Any, Final
 
@@ -36,7 +38,7 @@ from service.core.gait import (
 from service.modeling.gait_minimum import CLASSIFY_MINIMUM
 from service.modeling.gait_payload import UNIT_FACTORS, GaitPayloadError
 
-__all__ = ["NPY_CONTENT_TYPE", "NPY_QUERY_PARAMETERS", "gait_from_npy"]
+__all__ = ["NPY_CONTENT_TYPE", "NPY_QUERY_PARAMETERS", "gait_from_npy", "query_fields"]
 
 NPY_CONTENT_TYPE: Final = "application/x-npy"
 NPY_QUERY_PARAMETERS: Final = ("fps", "units")
@@ -100,6 +102,29 @@ def gait_from_npy(body: bytes, query: Mapping[str, str], repeated: set[str]) -> 
             ) from exc
         # validate_frames speaks of "joints": here they are the .npy array.
         raise GaitPayloadError(str(exc).replace("joints", "the .npy array", 1)) from exc
+
+
+def query_fields(raw: bytes) -> tuple[dict[str, str], set[str]]:
+    """(fields, names given more than once) of a raw query string (``scope["query_string"]``).
+
+    What ``urllib.parse.parse_qsl`` gives (the last of repeated names kept), but with the
+    common case of a short unescaped query such as ``fps=30`` read by a plain split.
+    """
+    text = raw.decode("latin1")
+    if "%" in text or "+" in text:
+        pairs = urllib.parse.parse_qsl(text, keep_blank_values=True)
+    else:
+        pairs = [
+            (name, value)
+            for name, _, value in (part.partition("=") for part in text.split("&") if part)
+        ]
+    fields: dict[str, str] = {}
+    repeated: set[str] = set()
+    for name, value in pairs:
+        if name in fields:
+            repeated.add(name)
+        fields[name] = value
+    return fields, repeated
 
 
 def _fps(query: Mapping[str, str], repeated: set[str]) -> float:
@@ -199,8 +224,12 @@ def _read_npy(body: bytes) -> NDArray[np.float64]:
     return np.ascontiguousarray(array, dtype=np.float64)
 
 
+@functools.lru_cache(maxsize=64)
 def _header(raw: bytes, encoding: str) -> tuple[Any, bool, tuple[int, ...]]:
-    """(descr, fortran_order, shape) of a ``.npy`` header, checked to be exactly those keys."""
+    """(descr, fortran_order, shape) of a ``.npy`` header, checked to be exactly those keys.
+
+    Cached: a client sends the same header with every gait of a length (a malformed header
+    raises, and exceptions are not cached)."""
     try:
         text = raw.decode(encoding)
     except UnicodeDecodeError as exc:

@@ -75,7 +75,11 @@ class LoadedModel:
     compiled: CompiledModel | None = None
 
     def info(self) -> dict[str, Any]:
-        """The ``model`` object of the /classify answer."""
+        """The ``model`` object of the /classify answer (a fresh copy: callers may add to it)."""
+        return dict(self._info)
+
+    @functools.cached_property
+    def _info(self) -> dict[str, Any]:
         return {
             "id": self.version_id,
             "trained_at": self.trained_at.isoformat(),

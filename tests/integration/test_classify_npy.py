@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import struct
+import urllib.parse
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from service.config import Settings
 from service.core.gait import load_gait
 from service.db.engine import make_engine, make_sessionmaker
 from service.modeling.gait_payload import GaitPayloadError
-from service.modeling.npy_payload import gait_from_npy
+from service.modeling.npy_payload import gait_from_npy, query_fields
 from service.web.app import create_app
 from tests.integration.ml_support import gait_body, store_trained_model
 
@@ -208,3 +209,23 @@ def test_openapi_documents_the_npy_body_and_its_query(served: TestClient) -> Non
     operation = served.get("/openapi.json").json()["paths"]["/classify"]["post"]
     assert "application/x-npy" in operation["requestBody"]["content"]
     assert {"fps", "units"} <= {p["name"] for p in operation["parameters"]}
+
+
+@pytest.mark.parametrize(
+    "query",
+    [
+        "",
+        "fps=30",
+        "fps=30&units=cm",
+        "fps=3%30",
+        "units=m+m&fps=1",
+        "fps=30&fps=60",
+        "a&fps=",
+        "&&fps=2&",
+    ],
+)
+def test_query_fields_read_what_parse_qsl_reads(query: str) -> None:
+    pairs = urllib.parse.parse_qsl(query, keep_blank_values=True)
+    fields, repeated = query_fields(query.encode())
+    assert fields == dict(pairs)
+    assert repeated == {name for name, _ in pairs if [n for n, _ in pairs].count(name) > 1}

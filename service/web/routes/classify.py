@@ -27,13 +27,13 @@ import orjson
 from fastapi import APIRouter, Request
 from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
-from starlette.datastructures import QueryParams, UploadFile
+from starlette.datastructures import UploadFile
 
 from service.core.gait import Gait, GaitValidationError
 from service.errors import Unprocessable
 from service.modeling.gait_minimum import CLASSIFY_MINIMUM
 from service.modeling.gait_payload import MAX_BATCH, GaitPayloadError, parse_classify_body
-from service.modeling.npy_payload import NPY_CONTENT_TYPE, gait_from_npy
+from service.modeling.npy_payload import NPY_CONTENT_TYPE, gait_from_npy, query_fields
 from service.modeling.serving import NO_MODEL_DETAIL, ActiveModelCache, LoadedModel
 from service.modeling.warmup import start_warm_up
 from service.web.schemas.classify import (
@@ -100,8 +100,8 @@ def _classify_json(model: LoadedModel, body: bytes) -> Any:
     return {"results": answers, "model": model.info()}
 
 
-def _classify_npy(model: LoadedModel, body: bytes, query: QueryParams) -> Any:
-    repeated = {key for key in query if len(query.getlist(key)) > 1}
+def _classify_npy(model: LoadedModel, body: bytes, raw_query: bytes) -> Any:
+    query, repeated = query_fields(raw_query)
     try:
         gait = gait_from_npy(body, query, repeated)
     except GaitPayloadError as exc:
@@ -203,9 +203,10 @@ async def classify(request: Request) -> Response:
         return _json(await _classify_multipart(request, model))
     body = await request.body()
     if content_type.startswith(NPY_CONTENT_TYPE):
+        query = request.scope.get("query_string", b"")
         if len(body) <= INLINE_BODY_BYTES:
-            return _json(_classify_npy(model, body, request.query_params))
-        return _json(await run_in_threadpool(_classify_npy, model, body, request.query_params))
+            return _json(_classify_npy(model, body, query))
+        return _json(await run_in_threadpool(_classify_npy, model, body, query))
     if len(body) <= INLINE_BODY_BYTES:
         return _json(_classify_json(model, body))
     return _json(await run_in_threadpool(_classify_json, model, body))
