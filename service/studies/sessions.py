@@ -19,6 +19,7 @@ Rules (issue 3):
 from __future__ import annotations
 
 import secrets
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
@@ -33,6 +34,7 @@ from service.core.study.design import attention_passed, items_from_json, validat
 from service.db.base import utcnow
 from service.db.engine import begin_write
 from service.db.models.study import (
+    Answer,
     Participant,
     ParticipantStatus,
     Study,
@@ -178,14 +180,26 @@ def _completion(study: Study, participant: Participant) -> Completion:
 def _view(
     session: Session, study: Study, participant: Participant, *, token: str | None, resumed: bool
 ) -> SessionView:
-    items = list(study.items)
-    trials: list[TrialView] = []
-    next_index: int | None = None
     dataset_name = ""
     for dataset in study_repo.list_datasets(session, study.id):
         if dataset.id == participant.dataset_id:
             dataset_name = dataset.name
     rows = responses_repo.participant_trials(session, participant.id)
+    return _session_view(study, participant, dataset_name, rows, token=token, resumed=resumed)
+
+
+def _session_view(
+    study: Study,
+    participant: Participant,
+    dataset_name: str,
+    rows: Sequence[tuple[Trial, Answer | None]],
+    *,
+    token: str | None,
+    resumed: bool,
+) -> SessionView:
+    items = list(study.items)
+    trials: list[TrialView] = []
+    next_index: int | None = None
     for index, (trial, answer) in enumerate(rows):
         if answer is None and next_index is None:
             next_index = index
@@ -271,9 +285,10 @@ def start_session(
         )
     assignment_repo.release_abandoned(session, study, now)
     checks = list(study.attention_checks)
+    datasets = assignment_repo.dataset_rows(session, study.id)
     try:
         allocation = allocate(
-            assignment_repo.dataset_states(session, study.id),
+            assignment_repo.dataset_states(session, study.id, datasets),
             len(checks),
             assignment_repo.seeded_rng(seed),
         )
@@ -306,9 +321,14 @@ def start_session(
             row["attention_instruction"] = str(check["instruction"])
             row["attention_expected"] = dict(check["expected"])
         planned.append(row)
-    responses_repo.add_trials(session, participant, planned)
+    trials = responses_repo.add_trials(session, participant, planned)
     assignment_repo.adjust_counts(session, allocation.stimulus_ids, +1)
-    return _view(session, study, participant, token=token, resumed=False)
+    # Built from what was just written: a new session has its trials and no answers yet.
+    dataset_name = next(name for id_, name, _ in datasets if id_ == allocation.dataset_id)
+    return _session_view(
+        study, participant, dataset_name, [(t, None) for t in trials], token=token,
+        resumed=False,
+    )
 
 
 def _resume(
@@ -490,9 +510,10 @@ def complete_session(
     now = now or utcnow()
     participant, study = _by_token(session, token)
     if participant.status != ParticipantStatus.COMPLETED.value:
-        trials = responses_repo.participant_trials(session, participant.id)
-        missing = [t.id for t, a in trials if a is None]
-        if missing:
+        answered, total = responses_repo.progress(session, participant.id)
+        if answered < total:  # only now are the trials themselves read, for the message
+            trials = responses_repo.participant_trials(session, participant.id)
+            missing = [t.id for t, a in trials if a is None]
             raise Conflict(
                 f"{len(missing)} of {len(trials)} trials are unanswered (trial ids {missing}); "
                 "answer them before completing"

@@ -213,9 +213,9 @@ class ParticipantLane:
         view = database.run(work, write=True)
         if view is None:
             return None
-        data = asdict(view)
         return Response(
-            SessionOut.model_validate(data).model_dump_json(),
+            # Read from the dataclasses' attributes: no deep copy through asdict.
+            SessionOut.model_validate(view, from_attributes=True).model_dump_json(),
             status_code=200 if view.resumed else 201,
             media_type="application/json",
         )

@@ -38,6 +38,7 @@ from service.db.repositories.study import stimulus_counts
 
 __all__ = [
     "adjust_counts",
+    "dataset_rows",
     "dataset_states",
     "rated_stimulus_ids",
     "release_abandoned",
@@ -45,16 +46,29 @@ __all__ = [
 ]
 
 
-def dataset_states(session: Session, study_id: int) -> list[DatasetState]:
-    """The assignment policy's view of a study: each dataset's subset size and gait counts."""
-    datasets = session.execute(
-        select(Dataset.id, Dataset.subset_size).where(Dataset.study_id == study_id)
+def dataset_rows(session: Session, study_id: int) -> list[tuple[int, str, int]]:
+    """``(id, name, subset_size)`` of each dataset of the study, in id order."""
+    rows = session.execute(
+        select(Dataset.id, Dataset.name, Dataset.subset_size)
+        .where(Dataset.study_id == study_id)
         .order_by(Dataset.id)
-    ).all()
-    counts: dict[int, dict[int, int]] = {int(d): {} for d, _ in datasets}
+    )
+    return [(int(d), str(name), int(k)) for d, name, k in rows]
+
+
+def dataset_states(
+    session: Session, study_id: int, datasets: Sequence[tuple[int, str, int]] | None = None
+) -> list[DatasetState]:
+    """The assignment policy's view of a study: each dataset's subset size and gait counts.
+
+    ``datasets`` are the study's ``dataset_rows`` when the caller has read them already.
+    """
+    if datasets is None:
+        datasets = dataset_rows(session, study_id)
+    counts: dict[int, dict[int, int]] = {d: {} for d, _, _ in datasets}
     for dataset_id, stimulus_id, n in stimulus_counts(session, study_id):
         counts[dataset_id][stimulus_id] = n
-    return [DatasetState(int(d), int(k), counts[int(d)]) for d, k in datasets]
+    return [DatasetState(d, k, counts[d]) for d, _, k in datasets]
 
 
 def adjust_counts(session: Session, stimulus_ids: Iterable[int], delta: int) -> None:

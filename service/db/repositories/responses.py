@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import groupby
 from typing import Any
 
-from sqlalchemy import and_, bindparam, delete, func, select
+from sqlalchemy import and_, bindparam, delete, func, insert, select
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -131,10 +132,22 @@ def revoke_older_tokens(session: Session, participant_id: int, *, keep: int) -> 
 def add_trials(
     session: Session, participant: Participant, trials: Sequence[dict[str, Any]]
 ) -> list[Trial]:
-    rows = [Trial(participant_id=participant.id, position=i, **t) for i, t in enumerate(trials)]
-    session.add_all(rows)
-    session.flush()
-    return rows
+    """Insert the participant's trials in order and return them, read back with their ids.
+
+    Each run of trials with the same columns is one executemany INSERT, in position order (so
+    ids still grow with position), then one SELECT: the unit of work's per-object INSERT ...
+    RETURNING (SQLite cannot batch it in order) cost a statement per trial. Columns a trial
+    does not set are left out rather than sent as None, which JSON columns would store as a
+    JSON null instead of SQL NULL.
+    """
+    rows = [{"participant_id": participant.id, "position": i, **t} for i, t in enumerate(trials)]
+    for _, run in groupby(rows, key=lambda row: sorted(row)):
+        session.execute(insert(Trial), list(run))
+    return list(
+        session.scalars(
+            select(Trial).where(Trial.participant_id == participant.id).order_by(Trial.position)
+        )
+    )
 
 
 def participant_trials(
