@@ -1,9 +1,10 @@
 """A simulated crowd that takes a study through the real HTTP participant API.
 
 Each simulated participant does what the built-in study page does (INTERFACES.md, participant
-API): ``POST /api/v1/studies/{slug}/sessions``, then for every trial it fetches the trial's
-``stimulus_url``, watches it and ``POST``s its answer to
-``/api/v1/sessions/{token}/trials/{trial_id}/response``, and finally ``POST``s
+API): ``POST /api/v1/studies/{slug}/sessions``, then ``GET``s the session's clips in one
+bundle (``/api/v1/sessions/{token}/stimuli.json``), for every trial watches its clip and
+``POST``s its answer to ``/api/v1/sessions/{token}/trials/{trial_id}/response``, and finally
+``POST``s
 ``/api/v1/sessions/{token}/complete``. How it answers is ``service.simulation.answer_model``.
 At most ``concurrency`` participants are in flight at once (a closed loop, no think time), each
 worker over one keep-alive connection per server: ``service.simulation.http_client`` for http://
@@ -20,6 +21,7 @@ counted by request kind and status.
 from __future__ import annotations
 
 import asyncio
+import gzip
 import hashlib
 import ipaddress
 import re
@@ -63,11 +65,12 @@ __all__ = [
 REQUEST_KINDS = ("session", "stimulus", "answer", "complete")
 RETRY_STATUSES = frozenset({502, 503, 504})
 MAX_ATTEMPTS = 4
-# Features of a clip are computed once per content (keyed by the server's strong ETag, or a
-# hash of the body), for every crowd of the process: a clip's features never change.
+# Features of a clip are computed once per content (keyed by a hash of its joints and its fps),
+# for every crowd of the process: a clip's features never change.
 _FEATURE_CACHE_MAX = 4096
-_feature_cache: dict[tuple[str, FeatureScale], tuple[float, int, float]] = {}
+_feature_cache: dict[tuple[str, float, FeatureScale], tuple[float, int, float]] = {}
 _feature_lock = threading.Lock()
+_GZIP_MAGIC = b"\x1f\x8b"
 # One TLS context for every https client: building one per client costs ~10 ms.
 _SSL_CONTEXT: ssl.SSLContext | None = None
 # A worker's client: the lean one for http://, httpx for https://. Both answer request(method,
@@ -266,36 +269,46 @@ class _Crowd:
             raise _UnexpectedStatus(kind, response.status_code)
         raise _UnexpectedStatus(kind, "exhausted")  # not reached: the loop returns or raises
 
-    async def stimulus(self, client: _Client, url: str) -> tuple[float, int, float]:
-        """(latent dominance, frames, fps) of the clip at ``url``, downloading as configured.
+    async def clips(
+        self, client: _Client, base: str, token: str, trials: list[dict[str, Any]]
+    ) -> None:
+        """Know every clip of the session: its latent dominance, frames and fps.
 
-        Every participant downloads (``stimulus_fetch="participant"``), as each browser does,
-        but the clip is parsed and its features computed once per content (``_features``).
+        Every participant downloads its session's bundle (``stimulus_fetch="participant"``)
+        right after sign-up, as the study page does; with ``"once"`` only while a clip is new.
+        gzip, as a browser asks: the server sends its cached gzip pieces, and they are unpacked
+        only when a clip is new (each clip's features are computed once per content).
         """
-        if self.config.stimulus_fetch == "participant" or url not in self.dominance:
-            # Identity: the server sends its cached bytes either way; gunzip would be client CPU
-            # taken from the server it shares the cores with.
-            response = await self.request(client, "stimulus", "GET", url, expect=(200,),
-                                          headers={"accept-encoding": "identity"})
+        urls = [_clip_url(base, t) for t in trials]
+        if self.config.stimulus_fetch == "once" and all(u in self.dominance for u in urls):
+            return
+        response = await self.request(
+            client, "stimulus", "GET", f"{base}/api/v1/sessions/{token}/stimuli.json",
+            expect=(200,), headers={"accept-encoding": "gzip"},
+        )
+        if all(u in self.dominance for u in urls):
+            return
+        content = response.content
+        if content[:2] == _GZIP_MAGIC:  # the lean client leaves the body as sent; httpx unpacks
+            content = gzip.decompress(content)
+        by_id = {int(clip["id"]): clip for clip in orjson.loads(content)["stimuli"]}
+        for trial in trials:
+            url = _clip_url(base, trial)
             if url not in self.dominance:
-                d, n_frames, fps = self._features(response)
+                clip = by_id[int(trial["stimulus_id"])]
+                d, n_frames, fps = self._features(clip)
                 self.dominance[url] = d
                 self.durations[url] = (n_frames, fps)
-        n, fps = self.durations[url]
-        return self.dominance[url], n, fps
 
-    def _features(self, response: _Response) -> tuple[float, int, float]:
-        tag = response.headers.get("etag")
-        if not tag or tag.startswith("W/"):
-            tag = hashlib.blake2b(response.content, digest_size=16).hexdigest()
-        key = (tag, self.scale)
+    def _features(self, clip: dict[str, Any]) -> tuple[float, int, float]:
+        frames = np.asarray(clip.get("frames", clip.get("joints")), dtype=np.float64)
+        fps = float(clip["fps"])
+        key = (hashlib.blake2b(frames.tobytes(), digest_size=16).hexdigest(), fps, self.scale)
         with _feature_lock:
             found = _feature_cache.get(key)
         if found is not None:
             return found
-        payload = orjson.loads(response.content)
-        frames = payload.get("frames", payload.get("joints"))
-        gait = Gait(frames=np.asarray(frames, dtype=np.float64), fps=float(payload["fps"]))
+        gait = Gait(frames=frames, fps=fps)
         value = (latent_dominance(compute_features(gait), self.scale), gait.frames.shape[0],
                  gait.fps)
         with _feature_lock:
@@ -325,13 +338,14 @@ class _Crowd:
         session = orjson.loads(response.content)
         token = session["token"]
         bias = participant_bias(rng, config.model)
-        for trial in session["trials"]:
-            if trial.get("answered"):
-                continue  # a resumed session: this answer is already stored
+        pending = [t for t in session["trials"] if not t.get("answered")]  # a resume: stored
+        if pending:
+            await self.clips(client, base, token, pending)
+        for trial in pending:
             items = trial.get("items") or []
             names = [str(item["name"]) for item in items]
-            clip = urljoin(base + "/", str(trial["stimulus_url"]))
-            d, n_frames, fps = await self.stimulus(client, clip)
+            url = _clip_url(base, trial)
+            d, (n_frames, fps) = self.dominance[url], self.durations[url]
             instruction = trial.get("instruction")
             expected = expected_from_instruction(instruction, items) if instruction else None
             if expected is not None:
@@ -407,6 +421,11 @@ def _worker_client(config: CrowdConfig) -> _Client:
     limits = httpx.Limits(max_connections=per_url, max_keepalive_connections=per_url,
                           keepalive_expiry=30.0)
     return httpx.AsyncClient(timeout=config.timeout_s, limits=limits, verify=_ssl_context())
+
+
+def _clip_url(base: str, trial: dict[str, Any]) -> str:
+    """The trial's clip as an absolute URL: what the report's ``dominance`` is keyed by."""
+    return urljoin(base + "/", str(trial["stimulus_url"]))
 
 
 def _ssl_context() -> ssl.SSLContext:

@@ -29,7 +29,7 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.core.study.assignment import allocate
+from service.core.study.assignment import Allocation, allocate
 from service.core.study.design import attention_passed, items_from_json, validate_ratings
 from service.db.base import utcnow
 from service.db.engine import begin_write
@@ -60,10 +60,18 @@ __all__ = [
     "SignUp",
     "TrialView",
     "answer_values",
+    "check_sign_up",
     "complete_session",
+    "completion_for",
     "get_session",
+    "is_mturk_preview",
+    "new_participant",
+    "participant_values",
+    "planned_trials",
     "public_study",
     "record_demographics",
+    "session_stimulus_ids",
+    "session_view",
     "start_session",
     "stimulus_url",
     "submit_answer",
@@ -100,6 +108,7 @@ class TrialView:
     id: int
     position: int
     kind: str
+    stimulus_id: int
     stimulus_url: str
     items: list[dict[str, Any]]
     instruction: str | None
@@ -164,16 +173,31 @@ def _study_texts(study: Study) -> dict[str, Any]:
 
 
 def _completion(study: Study, participant: Participant) -> Completion:
-    code = study.completion_code
+    return completion_for(
+        study.completion_code,
+        study.prolific_completion_url,
+        platform=participant.platform,
+        assignment_id=participant.assignment_id,
+        turk_submit_to=participant.turk_submit_to,
+    )
+
+
+def completion_for(
+    code: str,
+    prolific_completion_url: str | None,
+    *,
+    platform: str,
+    assignment_id: str | None,
+    turk_submit_to: str | None,
+) -> Completion:
+    """The completion code and where the platform wants the worker sent afterwards."""
     redirect: str | None = None
-    if participant.platform == "prolific":
+    if platform == "prolific":
         default = f"{PROLIFIC_COMPLETE_URL}?{urlencode({'cc': code})}"
-        redirect = study.prolific_completion_url or default
-    elif participant.platform == "mturk" and participant.turk_submit_to:
-        query = urlencode(
-            {"assignmentId": participant.assignment_id or "", "completion_code": code}
-        )
-        redirect = f"{participant.turk_submit_to.rstrip('/')}/mturk/externalSubmit?{query}"
+        redirect = prolific_completion_url or default
+    elif platform == "mturk" and turk_submit_to:
+        query = urlencode({"assignmentId": assignment_id or "", "completion_code": code})
+        redirect = f"{turk_submit_to.rstrip('/')}/mturk/externalSubmit?{query}"
     return Completion(completion_code=code, redirect_url=redirect)
 
 
@@ -185,10 +209,10 @@ def _view(
         if dataset.id == participant.dataset_id:
             dataset_name = dataset.name
     rows = responses_repo.participant_trials(session, participant.id)
-    return _session_view(study, participant, dataset_name, rows, token=token, resumed=resumed)
+    return session_view(study, participant, dataset_name, rows, token=token, resumed=resumed)
 
 
-def _session_view(
+def session_view(
     study: Study,
     participant: Participant,
     dataset_name: str,
@@ -197,6 +221,7 @@ def _session_view(
     token: str | None,
     resumed: bool,
 ) -> SessionView:
+    """What a front end needs: the study's texts and items, the trials with their answers."""
     items = list(study.items)
     trials: list[TrialView] = []
     next_index: int | None = None
@@ -208,6 +233,7 @@ def _session_view(
                 id=trial.id,
                 position=trial.position,
                 kind=trial.kind,
+                stimulus_id=trial.stimulus_id,
                 stimulus_url=stimulus_url(trial.stimulus_id),
                 items=items,
                 instruction=trial.attention_instruction,
@@ -229,7 +255,12 @@ def _session_view(
     )
 
 
-def _check_sign_up(sign_up: SignUp) -> str:
+def is_mturk_preview(sign_up: SignUp) -> bool:
+    return sign_up.platform == "mturk" and sign_up.assignment_id == MTURK_PREVIEW_ASSIGNMENT_ID
+
+
+def check_sign_up(sign_up: SignUp) -> str:
+    """The worker id to sign up (generated for a direct visitor without one), or Unprocessable."""
     if sign_up.platform not in PLATFORMS:
         raise Unprocessable(f"platform is {sign_up.platform!r}; allowed: {list(PLATFORMS)}")
     if sign_up.worker_id:
@@ -238,6 +269,55 @@ def _check_sign_up(sign_up: SignUp) -> str:
         raise Unprocessable(f"worker_id is required for platform {sign_up.platform!r}")
     # A direct visitor without an id gets one of their own; they resume with their token.
     return f"direct-{secrets.token_hex(8)}"
+
+
+def participant_values(
+    study_id: int, dataset_id: int, sign_up: SignUp, worker_id: str
+) -> dict[str, Any]:
+    """A new participant's columns (but its timestamps), as both sign-up paths write them."""
+    return {
+        "study_id": study_id,
+        "dataset_id": dataset_id,
+        "platform": sign_up.platform,
+        "worker_id": worker_id,
+        "assignment_id": sign_up.assignment_id,
+        "hit_id": sign_up.hit_id,
+        "turk_submit_to": sign_up.turk_submit_to,
+        "prolific_study_id": sign_up.prolific_study_id,
+        "prolific_session_id": sign_up.prolific_session_id,
+        "status": ParticipantStatus.IN_PROGRESS.value,
+        "user_agent": (sign_up.user_agent or "")[:500] or None,
+    }
+
+
+def new_participant(
+    participant_id: int | None,
+    study_id: int,
+    dataset_id: int,
+    sign_up: SignUp,
+    worker_id: str,
+    now: datetime,
+) -> Participant:
+    """A new participant (detached) as the reference sign-up creates it."""
+    return Participant(
+        id=participant_id,
+        **participant_values(study_id, dataset_id, sign_up, worker_id),
+        started_at=now,
+        last_active_at=now,
+    )
+
+
+def planned_trials(allocation: Allocation, checks: Sequence[Any]) -> list[dict[str, Any]]:
+    """The trials of an allocation in order: kind and gait, attention checks with their text."""
+    planned: list[dict[str, Any]] = []
+    for trial in allocation.trials:
+        row: dict[str, Any] = {"kind": trial.kind, "stimulus_id": trial.stimulus_id}
+        if trial.check_index is not None:
+            check = checks[trial.check_index]
+            row["attention_instruction"] = str(check["instruction"])
+            row["attention_expected"] = dict(check["expected"])
+        planned.append(row)
+    return planned
 
 
 def _reactivate(session: Session, participant: Participant, now: datetime) -> None:
@@ -268,12 +348,12 @@ def start_session(
     ``service.db.repositories.assignment``); ``seed`` makes the tie-breaking reproducible.
     """
     now = now or utcnow()
-    if sign_up.platform == "mturk" and sign_up.assignment_id == MTURK_PREVIEW_ASSIGNMENT_ID:
+    if is_mturk_preview(sign_up):
         raise BadRequest(
             "assignment_id is ASSIGNMENT_ID_NOT_AVAILABLE (an MTurk preview); accept the HIT "
             "to start the study: nothing is allocated for a preview"
         )
-    worker_id = _check_sign_up(sign_up)
+    worker_id = check_sign_up(sign_up)
     begin_write(session)
     study = study_repo.require_study(session, slug, for_update=True)
     existing = responses_repo.find_participant(session, study.id, sign_up.platform, worker_id)
@@ -295,37 +375,18 @@ def start_session(
     except ValueError as exc:
         raise Conflict(f"study {slug!r} cannot allocate: {exc}") from exc
     token = new_token()
-    participant = Participant(
-        study_id=study.id,
-        dataset_id=allocation.dataset_id,
-        platform=sign_up.platform,
-        worker_id=worker_id,
-        assignment_id=sign_up.assignment_id,
-        hit_id=sign_up.hit_id,
-        turk_submit_to=sign_up.turk_submit_to,
-        prolific_study_id=sign_up.prolific_study_id,
-        prolific_session_id=sign_up.prolific_session_id,
-        status=ParticipantStatus.IN_PROGRESS.value,
-        user_agent=(sign_up.user_agent or "")[:500] or None,
-        started_at=now,
-        last_active_at=now,
+    participant = new_participant(
+        None, study.id, allocation.dataset_id, sign_up, worker_id, now
     )
     session.add(participant)
     session.flush()
     responses_repo.add_token(session, participant, hash_token(token))
-    planned: list[dict[str, Any]] = []
-    for trial in allocation.trials:
-        row: dict[str, Any] = {"kind": trial.kind, "stimulus_id": trial.stimulus_id}
-        if trial.check_index is not None:
-            check = checks[trial.check_index]
-            row["attention_instruction"] = str(check["instruction"])
-            row["attention_expected"] = dict(check["expected"])
-        planned.append(row)
+    planned = planned_trials(allocation, checks)
     trials = responses_repo.add_trials(session, participant, planned)
     assignment_repo.adjust_counts(session, allocation.stimulus_ids, +1)
     # Built from what was just written: a new session has its trials and no answers yet.
     dataset_name = next(name for id_, name, _ in datasets if id_ == allocation.dataset_id)
-    return _session_view(
+    return session_view(
         study, participant, dataset_name, [(t, None) for t in trials], token=token,
         resumed=False,
     )
@@ -385,6 +446,19 @@ def public_study(session: Session, slug: str) -> dict[str, Any]:
             {d.subset_size + len(study.attention_checks) for d in datasets}
         ),
     }
+
+
+def session_stimulus_ids(session: Session, token: str) -> list[int]:
+    """The gaits of a session's trials in trial order, each once: what its bundle holds.
+
+    A session of a study that is not open or paused has none to show (404, as its clips).
+    """
+    participant, study = _by_token(session, token)
+    if study.status not in (StudyStatus.OPEN.value, StudyStatus.PAUSED.value):
+        raise NotFound(f"study {study.slug!r} is {study.status}; its clips are not served")
+    ids = [trial.stimulus_id for trial, _ in responses_repo.participant_trials(session,
+                                                                             participant.id)]
+    return list(dict.fromkeys(ids))
 
 
 def get_session(session: Session, token: str) -> SessionView:

@@ -11,10 +11,10 @@ someone else's clip.
 
 from __future__ import annotations
 
-import gzip
 import hashlib
 import threading
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,6 +27,7 @@ from service.core.gait.gait import JOINT_NAMES
 from service.db.models.study import Stimulus, Study, StudyStatus
 from service.db.repositories.study import frames_from_bytes, get_stimulus
 from service.errors import NotFound
+from service.gzip_pieces import DeflatePiece, assemble_gzip, deflate_piece
 
 __all__ = [
     "CACHE_MAX_BYTES",
@@ -34,6 +35,7 @@ __all__ = [
     "JOINT_DECIMALS",
     "StimulusBody",
     "StimulusCache",
+    "bundle",
     "is_served",
     "stimulus_body",
     "stimulus_cache",
@@ -42,7 +44,8 @@ __all__ = [
 ]
 
 JOINT_DECIMALS = 4
-# The demo's 179 clips take ~41 MB as JSON and ~10 MB gzipped: all of them fit.
+# The demo's 179 clips take ~41 MB as JSON and ~10 MB gzipped (twice: the gzip form and the
+# bundle piece): all of them fit.
 CACHE_MAX_BYTES = 96 * 1024 * 1024
 # Level 6 (the middleware's) costs ~3 ms per 232 KB clip once; cached, it costs nothing again.
 GZIP_LEVEL = 6
@@ -51,16 +54,24 @@ _SERVED_STATUSES = (StudyStatus.OPEN.value, StudyStatus.PAUSED.value)
 
 @dataclass(frozen=True)
 class StimulusBody:
-    """A stimulus' JSON bytes, gzipped too, each with its strong ETag (quoted)."""
+    """A stimulus' JSON bytes, gzipped too, each with its strong ETag (quoted).
+
+    ``piece`` is the JSON compressed once as a piece of a larger stream: the gzip form is that
+    piece alone, and a session's bundle (:func:`bundle`) is assembled from its clips' pieces.
+    """
 
     json: bytes
     gzip: bytes
     etag: str
     gzip_etag: str
+    piece: DeflatePiece | None = None
 
     @property
     def size(self) -> int:
-        return len(self.json) + len(self.gzip)
+        return len(self.json) + len(self.gzip) + (len(self.piece.deflated) if self.piece else 0)
+
+    def deflated(self) -> DeflatePiece:
+        return self.piece if self.piece is not None else deflate_piece(self.json, GZIP_LEVEL)
 
     def matches(self, if_none_match: str | None) -> bool:
         """True when an ``If-None-Match`` header names either representation (or is ``*``)."""
@@ -159,10 +170,37 @@ def _etag(data: bytes, suffix: str = "") -> str:
 
 def _build(session: Session, stimulus_id: int) -> StimulusBody:
     data = orjson.dumps(stimulus_payload(session, stimulus_id), option=orjson.OPT_SERIALIZE_NUMPY)
-    # mtime=0: the same bytes every time, so the gzip ETag is stable across processes.
-    packed = gzip.compress(data, compresslevel=GZIP_LEVEL, mtime=0)
+    # Compressed once; the gzip header has no time in it, so the same bytes (and gzip ETag)
+    # come out of every process.
+    piece = deflate_piece(data, GZIP_LEVEL)
     tag = _etag(data)
-    return StimulusBody(json=data, gzip=packed, etag=tag, gzip_etag=f"{tag[:-1]}-gz\"")
+    return StimulusBody(json=data, gzip=assemble_gzip([piece]), etag=tag,
+                        gzip_etag=f"{tag[:-1]}-gz\"", piece=piece)
+
+
+_BUNDLE_OPEN = b'{"stimuli":['
+_BUNDLE_SEPARATOR = b","
+_BUNDLE_CLOSE = b"]}"
+_BUNDLE_PIECES = {part: deflate_piece(part) for part in (_BUNDLE_OPEN, _BUNDLE_SEPARATOR,
+                                                          _BUNDLE_CLOSE)}
+
+
+def bundle(bodies: Sequence[StimulusBody], *, gzip: bool) -> bytes:
+    """``{"stimuli": [clip, ...]}``: the clips' JSON in order, gzipped if asked.
+
+    The gzip form is assembled from each clip's compressed piece (``service.gzip_pieces``):
+    about 40 microseconds for 12 clips, against ~15 ms to compress their 3 MB of JSON.
+    """
+    if not gzip:
+        return b"".join([_BUNDLE_OPEN, _BUNDLE_SEPARATOR.join(b.json for b in bodies),
+                         _BUNDLE_CLOSE])
+    pieces = [_BUNDLE_PIECES[_BUNDLE_OPEN]]
+    for index, body in enumerate(bodies):
+        if index:
+            pieces.append(_BUNDLE_PIECES[_BUNDLE_SEPARATOR])
+        pieces.append(body.deflated())
+    pieces.append(_BUNDLE_PIECES[_BUNDLE_CLOSE])
+    return assemble_gzip(pieces)
 
 
 def stimulus_cache_key(

@@ -11,6 +11,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from starlette.middleware.gzip import GZipMiddleware
+from starlette.types import ASGIApp
 
 from service.config import Settings, get_settings
 from service.db.engine import make_engine, make_sessionmaker
@@ -47,7 +48,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 lane.close()
             engine.dispose()
 
-    app = FastAPI(
+    app = _DemeanorApp(
         title="Demeanor",
         summary="Crowdsourced perception studies of gait and a data-driven dominance model.",
         version="0.1.0",
@@ -63,9 +64,21 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _install_body_limits(app, settings)
     # Stimulus JSON (up to ~2 MB) shrinks ~4x; answers and acks stay under the minimum.
     app.add_middleware(GZipMiddleware, minimum_size=1024, compresslevel=6)
-    # Outermost: the common case of answers and cached stimuli skips everything above.
-    app.add_middleware(ParticipantLane, max_body_bytes=settings.max_participant_body_bytes)
+    app.state.lane_max_body_bytes = settings.max_participant_body_bytes
     return app
+
+
+class _DemeanorApp(FastAPI):
+    """FastAPI with the participant lane in front of its whole middleware stack.
+
+    Starlette sets ``scope["app"]`` and then calls the stack built here: the lane's common
+    cases skip the error, telemetry, body-limit, gzip and session middleware (the lane catches
+    its own errors and needs none of them); everything else goes through all of them.
+    """
+
+    def build_middleware_stack(self) -> ASGIApp:
+        stack = super().build_middleware_stack()
+        return ParticipantLane(stack, max_body_bytes=self.state.lane_max_body_bytes)
 
 
 def _install_body_limits(app: FastAPI, settings: Settings) -> None:

@@ -1,25 +1,26 @@
 """The participant lane: a study's requests served without the framework's cost.
 
-A participant's session is about 27 requests: a sign-up, one stimulus download and one answer
-per trial, and the completion. Through FastAPI each paid the middleware stack, dependency
-injection, two or three thread-pool hops and, for answers, the ORM: 50-70 ms of CPU per
+A participant's session is a sign-up, one download of the session's clips, one answer per trial
+and the completion: about 16 requests. Through FastAPI each paid the middleware stack,
+dependency injection, two or three thread-pool hops and the ORM: 50-70 ms of CPU per
 participant, which capped a process near 15 participants per second (BENCHMARKS.md). This ASGI
-middleware sits in front of the routes and answers the *common case* of each of them on the
-event loop:
+app sits in front of FastAPI's whole middleware stack and answers the *common case* of each of
+them on the event loop, with a few hand-written statements (``service.studies.lane``):
 
-* ``POST /api/v1/studies/{slug}/sessions``: a valid sign-up or resume
-  (``service.studies.sessions.start_session``, the reference use case, on the lane's
-  connection);
-* ``GET /api/v1/stimuli/{id}.json``: a stimulus of a running study already in the cache;
+* ``POST /api/v1/studies/{slug}/sessions``: a new worker's sign-up to an open study;
+* ``GET /api/v1/sessions/{token}/stimuli.json``: the session's clips in one bundle, when every
+  one is in the cache (assembled from their compressed pieces, ``service.gzip_pieces``);
+* ``GET /api/v1/stimuli/{id}.json``: a clip of a running study already in the cache;
 * ``POST /api/v1/sessions/{token}/trials/{trial_id}/response``: a valid first answer to a trial
-  of a live session (``service.studies.answer_lane``: three hand-written statements);
-* ``POST /api/v1/sessions/{token}/complete`` (``complete_session``, the reference use case).
+  of a session in progress;
+* ``POST /api/v1/sessions/{token}/complete``: a session whose trials are all answered.
 
-Everything else (a malformed body, an unknown token, a duplicate or conflicting answer, a closed
-study, a stimulus not yet cached, any expected or database error) goes to the FastAPI routes
-unchanged, with the body the lane read handed on; nothing the lane began is kept (it rolls back
-first). The routes stay the reference implementation, the only source of error answers and
-the OpenAPI description; with ``DEMEANOR_PARTICIPANT_LANE=false`` they serve everything.
+Everything else (a malformed body, an unknown token, a resume, a duplicate or conflicting
+answer, a closed study, a clip not yet cached, any expected or database error) goes to the
+FastAPI routes unchanged, with the body the lane read handed on; nothing the lane began is kept
+(it rolls back first). The routes stay the reference implementation, the only source of error
+answers and the OpenAPI description; with ``DEMEANOR_PARTICIPANT_LANE=false`` they serve
+everything, and tests compare the two paths' answers and rows.
 
 The lane's database work runs synchronously on the event loop, one unit of work at a time, on
 one connection of its own that never waits for a lock: on SQLite it takes this process' write
@@ -41,7 +42,6 @@ import orjson
 from pydantic import BaseModel, ValidationError
 from sqlalchemy import Engine
 from sqlalchemy.engine import Connection
-from sqlalchemy.orm import Session
 from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -49,9 +49,10 @@ from service.db.base import utcnow
 from service.db.engine import begin_write_on
 from service.db.repositories import lane as lane_repo
 from service.errors import DemeanorError
+from service.studies import lane as lane_cases
 from service.studies import sessions, stimuli
-from service.studies.answer_lane import try_store_new_answer
-from service.web.routes.stimuli import MAX_STIMULUS_ID, stimulus_response
+from service.studies.tokens import hash_token
+from service.web.routes.stimuli import MAX_STIMULUS_ID, bundle_response, stimulus_response
 from service.web.schemas.participant import AnswerAck, AnswerBody, SessionCreate, SessionOut
 from service.web.schemas.text import MAX_SLUG_LENGTH
 
@@ -64,6 +65,7 @@ _SIGN_UP_PATH = re.compile(r"/api/v1/studies/([^/]+)/sessions")
 _ANSWER_PATH = re.compile(r"/api/v1/sessions/([^/]+)/trials/([0-9]{1,10})/response")
 _COMPLETE_PATH = re.compile(r"/api/v1/sessions/([^/]+)/complete")
 _STIMULUS_PATH = re.compile(r"/api/v1/stimuli/([0-9]{1,10})\.json")
+_BUNDLE_PATH = re.compile(r"/api/v1/sessions/([^/]+)/stimuli\.json")
 _MAX_ID = 2**31 - 1
 # PostgreSQL: the longest the loop may wait for a row lock before the request goes to a thread.
 _PG_LOCK_TIMEOUT = "50ms"
@@ -143,11 +145,6 @@ class LaneDatabase:
             connection.close()
 
 
-def _session(connection: Connection) -> Session:
-    # Joins the lane's transaction; the lane commits or rolls it back.
-    return Session(bind=connection, expire_on_commit=False)
-
-
 class ParticipantLane:
     """ASGI middleware: the common case of the participant API here, the rest to ``app``."""
 
@@ -163,17 +160,23 @@ class ParticipantLane:
             return
         name, found = route
         body: bytes | None = b""
-        if name == "stimulus":
-            response = self._stimulus(scope, database, int(found.group(1)))
-        elif name == "complete":  # its route reads no body either
-            response = self._complete(database, found.group(1))
-        else:
-            body = await self._small_json_body(scope, receive)
-            if body is None:  # no declared length, too large, not JSON: the reference decides
-                database.handed_on[name] += 1
-                await self.app(scope, receive, send)
-                return
-            response = _HANDLERS[name](self, scope, database, found, body)
+        try:
+            if name == "stimulus":
+                response = self._stimulus(scope, database, int(found.group(1)))
+            elif name == "bundle":
+                response = self._bundle(scope, database, found.group(1))
+            elif name == "complete":  # its route reads no body either
+                response = self._complete(database, found.group(1))
+            else:
+                body = await self._small_json_body(scope, receive)
+                if body is None:  # no declared length, too large, not JSON: the routes decide
+                    database.handed_on[name] += 1
+                    await self.app(scope, receive, send)
+                    return
+                response = _HANDLERS[name](self, scope, database, found, body)
+        except Exception:  # a bug, not a request's fault: the reference path still answers
+            _log.exception("participant lane failed on %s; handed on", scope["path"])
+            response = None
         if response is None:
             database.handed_on[name] += 1
             await self.app(scope, _replay(body or b"", receive), send)
@@ -195,34 +198,26 @@ class ParticipantLane:
 
     def _sign_up(
         self, scope: Scope, database: LaneDatabase, found: re.Match[str], body: bytes
-    ) -> Response | None:
+    ) -> _Response | None:
         slug = found.group(1)
         sign_up = _parse(SessionCreate, body)
         if sign_up is None or len(slug) > MAX_SLUG_LENGTH:
             return None
         user_agent = _text(_headers(scope).get(b"user-agent"))
-
-        def work(connection: Connection) -> sessions.SessionView:
-            session = _session(connection)
-            view = sessions.start_session(
-                session, slug, sessions.SignUp(**sign_up.model_dump(), user_agent=user_agent)
-            )
-            session.flush()
-            return view
-
-        view = database.run(work, write=True)
+        request = sessions.SignUp(**sign_up.model_dump(), user_agent=user_agent)
+        view = database.run(
+            lambda c: lane_cases.try_sign_up(c, slug, request, utcnow()), write=True
+        )
         if view is None:
             return None
-        return Response(
-            # Read from the dataclasses' attributes: no deep copy through asdict.
-            SessionOut.model_validate(view, from_attributes=True).model_dump_json(),
-            status_code=200 if view.resumed else 201,
-            media_type="application/json",
+        # Read from the dataclasses' attributes: no deep copy through asdict.
+        return _JSONResponse(
+            201, SessionOut.model_validate(view, from_attributes=True).model_dump_json()
         )
 
     def _answer(
         self, scope: Scope, database: LaneDatabase, found: re.Match[str], body: bytes
-    ) -> Response | None:
+    ) -> _Response | None:
         token, trial_id = found.group(1), int(found.group(2))
         parsed = _parse(AnswerBody, body)
         if parsed is None or not 1 <= trial_id <= _MAX_ID:
@@ -235,7 +230,8 @@ class ParticipantLane:
             client_answered_at=parsed.client_answered_at,
         )
         outcome = database.run(
-            lambda c: try_store_new_answer(c, token, trial_id, answer_in, utcnow()), write=True
+            lambda c: lane_cases.try_store_new_answer(c, token, trial_id, answer_in, utcnow()),
+            write=True,
         )
         if outcome is None:
             return None
@@ -246,25 +242,19 @@ class ParticipantLane:
             answered=outcome.answered,
             total=outcome.total,
         )
-        return Response(ack.model_dump_json(), status_code=201, media_type="application/json")
+        return _JSONResponse(201, ack.model_dump_json())
 
-    def _complete(self, database: LaneDatabase, token: str) -> Response | None:
-        def work(connection: Connection) -> sessions.Completion:
-            session = _session(connection)
-            completion = sessions.complete_session(session, token)
-            session.flush()
-            return completion
-
-        completion = database.run(work, write=True)
+    def _complete(self, database: LaneDatabase, token: str) -> _Response | None:
+        completion = database.run(
+            lambda c: lane_cases.try_complete(c, token, utcnow()), write=True
+        )
         if completion is None:
             return None
-        return Response(
-            _json_bytes(asdict(completion)), status_code=200, media_type="application/json"
-        )
+        return _JSONResponse(200, orjson.dumps(asdict(completion)))
 
     def _stimulus(
         self, scope: Scope, database: LaneDatabase, stimulus_id: int
-    ) -> Response | None:
+    ) -> _Response | None:
         if not 1 <= stimulus_id <= MAX_STIMULUS_ID:
             return None
         found = database.run(
@@ -287,15 +277,62 @@ class ParticipantLane:
         )
 
 
-_Handler = Callable[[ParticipantLane, Scope, LaneDatabase, re.Match[str], bytes], Response | None]
+    def _bundle(self, scope: Scope, database: LaneDatabase, token: str) -> _Response | None:
+        if len(token) not in sessions.TOKEN_LENGTHS:
+            return None
+        found = database.run(
+            lambda c: lane_repo.session_stimuli(c, hash_token(token)), write=False
+        )
+        if found is None:
+            return None
+        status, slug, created_at, clips = found
+        if not stimuli.is_served(status):
+            return None
+        bodies = []
+        for stimulus_id, gait_id in dict.fromkeys(clips):
+            key = stimuli.stimulus_cache_key(
+                database.database_url, stimulus_id, slug, created_at, gait_id
+            )
+            body = stimuli.stimulus_cache.get(key)
+            if body is None:
+                return None  # the reference route builds the missing clip and fills the cache
+            bodies.append(body)
+        return bundle_response(bodies, _text(_headers(scope).get(b"accept-encoding")))
+
+
+class _JSONResponse:
+    """A JSON answer sent as two ASGI messages: what Starlette's Response sends, without its
+    header machinery (content-type and content-length, as it sets them)."""
+
+    __slots__ = ("body", "status")
+
+    def __init__(self, status: int, body: str | bytes) -> None:
+        self.status = status
+        self.body = body.encode() if isinstance(body, str) else body
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        await send({
+            "type": "http.response.start",
+            "status": self.status,
+            "headers": [(b"content-length", b"%d" % len(self.body)),
+                        (b"content-type", b"application/json")],
+        })
+        await send({"type": "http.response.body", "body": self.body})
+
+
+_Response = Response | _JSONResponse
+_Handler = Callable[
+    [ParticipantLane, Scope, LaneDatabase, re.Match[str], bytes], _Response | None
+]
 _HANDLERS: dict[str, _Handler] = {
     "sign_up": ParticipantLane._sign_up,
     "answer": ParticipantLane._answer,
 }
-_ROUTES = ("sign_up", "stimulus", "answer", "complete")
+_ROUTES = ("sign_up", "bundle", "stimulus", "answer", "complete")
 _PATTERNS = (
     ("POST", _ANSWER_PATH, "answer"),
     ("GET", _STIMULUS_PATH, "stimulus"),
+    ("GET", _BUNDLE_PATH, "bundle"),
     ("POST", _SIGN_UP_PATH, "sign_up"),
     ("POST", _COMPLETE_PATH, "complete"),
 )
@@ -317,10 +354,6 @@ def _parse(model: type[M], body: bytes) -> M | None:
         return model.model_validate_json(body)
     except ValidationError:
         return None  # the reference route answers 422 with its own message
-
-
-def _json_bytes(content: dict[str, Any]) -> bytes:
-    return orjson.dumps(content)
 
 
 def _lane_database(scope: Scope) -> LaneDatabase | None:

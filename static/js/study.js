@@ -139,6 +139,7 @@
   // ---------------------------------------------------------------- session
   var trials = [];
   var stimulusCache = {};
+  var bundle = null; // the session's clips in one download (a promise): loadBundle
   var player = null;
   var currentIndex = -1;
 
@@ -157,6 +158,8 @@
         record.token = res.body.token;
         trials = res.body.trials || [];
         saveRecord();
+        bundle = null; // a new token: the bundle comes under it
+        loadBundle();
         markAnswered(trials);
         flushPending(); // answers queued under an earlier token go out under this one
         return sendDemographics().then(function (ok) {
@@ -202,6 +205,7 @@
       var state = res.body || {};
       trials = state.trials || trials;
       markAnswered(trials);
+      loadBundle();
       var completion = state.completion || (state.completion_code ? state : null);
       if (completion && completion.completion_code) {
         record.completion = { completion_code: completion.completion_code, redirect_url: completion.redirect_url || null };
@@ -388,18 +392,42 @@
     $("next").disabled = !(viewed && collectRatings() !== null);
   }
 
+  /*
+   * Every clip of the session in one download, started as soon as the session exists, so no
+   * trial waits for its own. One attempt: if it fails, each trial fetches its clip itself
+   * (loadStimulus), with retries.
+   */
+  function loadBundle() {
+    if (bundle) return bundle;
+    var init = { headers: { Accept: "application/json" }, cache: "no-store" };
+    bundle = fetch(sessionUrl("/stimuli.json"), init).then(function (response) {
+      if (!response.ok) throw new Error("the clips could not be loaded at once");
+      return response.json();
+    }).then(function (body) {
+      var byId = {};
+      ((body && body.stimuli) || []).forEach(function (clip) { byId[String(clip.id)] = clip; });
+      trials.forEach(function (t) {
+        var clip = byId[String(t.stimulus_id)];
+        if (clip && !stimulusCache[t.stimulus_url]) stimulusCache[t.stimulus_url] = Promise.resolve(clip);
+      });
+    }).catch(function () { /* per-trial downloads take over */ });
+    return bundle;
+  }
+
   function loadStimulus(trial) {
     var url = trial.stimulus_url;
-    if (!stimulusCache[url]) {
-      stimulusCache[url] = request("GET", url).then(function (res) {
-        if (res.status !== 200) {
-          delete stimulusCache[url];
-          throw new Error("the animation could not be loaded: " + detailOf(res.body, res.status));
-        }
-        return res.body;
-      });
-    }
-    return stimulusCache[url];
+    return (bundle || Promise.resolve()).then(function () {
+      if (!stimulusCache[url]) {
+        stimulusCache[url] = request("GET", url).then(function (res) {
+          if (res.status !== 200) {
+            delete stimulusCache[url];
+            throw new Error("the animation could not be loaded: " + detailOf(res.body, res.status));
+          }
+          return res.body;
+        });
+      }
+      return stimulusCache[url];
+    });
   }
 
   /* Fetch the next clip while this one plays, so the next trial starts without a wait. */

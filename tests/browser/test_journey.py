@@ -713,3 +713,54 @@ def test_a_worker_returning_in_another_browser_resumes_where_they_were(
             "SELECT COUNT(*) FROM participant WHERE worker_id = 'PTWOBROWSERS'"
         ).fetchone()
     assert participants == (1,)
+
+
+def _clip_requests(page: Any) -> dict[str, list[str]]:
+    seen: dict[str, list[str]] = {"bundle": [], "clip": []}
+
+    def record(request: Any) -> None:
+        if request.url.endswith("/stimuli.json") and "/sessions/" in request.url:
+            seen["bundle"].append(request.url)
+        elif "/api/v1/stimuli/" in request.url:
+            seen["clip"].append(request.url)
+
+    page.on("request", record)
+    return seen
+
+
+def _through_two_trials(page: Any, live_server: LiveServer) -> None:
+    install_paused_clock(page)
+    page.goto(f"{live_server.base_url}/s/demo")
+    _wait_step(page, "consent")
+    page.click("#consent-accept")
+    _wait_step(page, "demographics")
+    page.click("#demographics-form button[type=submit]")
+    _wait_step(page, "instructions")
+    page.click("#instructions-form button[type=submit]")
+    for number in (1, 2):
+        _, shown = _wait_trial_playing(page)
+        assert shown == number
+        _watch_to_the_end(page)
+        _answer(page, _ratings_for(page, number))
+
+
+def test_the_page_downloads_the_sessions_clips_once_in_one_bundle(
+    context: Any, live_server: LiveServer
+) -> None:
+    page = context.new_page()
+    seen = _clip_requests(page)
+    _through_two_trials(page, live_server)
+    _wait_trial_playing(page)
+    assert len(seen["bundle"]) == 1 and seen["clip"] == []
+
+
+def test_without_the_bundle_each_trial_downloads_its_own_clip(
+    context: Any, live_server: LiveServer
+) -> None:
+    context.route("**/api/v1/sessions/*/stimuli.json", lambda route: route.abort())
+    page = context.new_page()
+    seen = _clip_requests(page)
+    _through_two_trials(page, live_server)
+    _wait_trial_playing(page)
+    assert len(seen["bundle"]) == 1
+    assert len(seen["clip"]) >= 3  # the clips of the three trials shown (and a prefetch)

@@ -12,12 +12,13 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Iterator
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import select, text
+from sqlalchemy import select, text, update
 
 from service.config import Settings
 from service.db.engine import session_scope
@@ -77,7 +78,8 @@ def _answer(client: TestClient, token: str, trial: dict[str, Any], ratings: Any 
 
 
 def _journey(client: TestClient, slug: str, worker: str) -> list[tuple[int, Any]]:
-    """Sign up, download each stimulus twice (a cache fill, then a hit), answer, complete.
+    """Sign up, download the bundle (gzip, identity) and each clip (three times), answer,
+    complete.
 
     What is seen, less what differs between two participants by design (ids, which gaits).
     """
@@ -90,6 +92,18 @@ def _journey(client: TestClient, slug: str, worker: str) -> list[tuple[int, Any]
         for t in session["trials"]
     )
     seen.append((created.status_code, shape))
+    clips = []
+    for encoding in ("gzip", "identity"):  # the test client unpacks gzip itself
+        bundle = client.get(f"/api/v1/sessions/{session['token']}/stimuli.json",
+                            headers={"accept-encoding": encoding})
+        clips.append(bundle.json()["stimuli"])
+        seen.append((bundle.status_code, bundle.headers.get("content-encoding"),
+                     sorted(bundle.headers.keys())))
+    alone = [client.get(t["stimulus_url"]).json() for t in session["trials"]]
+    by_id = {clip["id"]: clip for clip in alone}
+    assert clips[0] == clips[1] == list(by_id.values())  # in trial order, each clip once
+    assert [c["id"] for c in clips[0]] == list(dict.fromkeys(t["stimulus_id"]
+                                                              for t in session["trials"]))
     for trial in session["trials"]:
         for _ in range(2):
             stimulus = client.get(trial["stimulus_url"])
@@ -124,6 +138,11 @@ def _rows(client: TestClient, worker: str) -> dict[str, Any]:
     }
 
 
+def _tokenless(body: Any) -> Any:
+    # A resume hands out a new token each time.
+    return {k: v for k, v in body.items() if k != "token"} if isinstance(body, dict) else body
+
+
 def _columns(row: Any) -> dict[str, Any]:
     return {c.key: getattr(row, c.key) for c in row.__table__.columns if c.key not in _VOLATILE}
 
@@ -139,16 +158,15 @@ def test_the_lane_serves_a_journey_exactly_as_the_reference_routes_do(
     assert through_lane == through_reference
     assert _rows(lane, "LANE") == _rows(reference, "REF")
     trials = len(through_lane[0][1]["trials"])
-    # Every request of the common case was the lane's, but a stimulus download that found
-    # the cache empty (balanced allocation gave this participant other gaits than the first):
-    # the reference route built it, and the second download of each was the lane's.
+    # Every request of the common case was the lane's, but for the first bundle if a clip of
+    # it was not cached yet (balanced allocation gave this participant other gaits than the
+    # first): the reference route built the clips, and all later downloads were the lane's.
     grew = {name: served[name] - before[0][name] for name in served}
-    assert grew == {"sign_up": 1, "answer": trials, "complete": 1, "stimulus": grew["stimulus"]}
-    assert trials <= grew["stimulus"] <= 2 * trials
-    misses = handed_on["stimulus"] - before[1]["stimulus"]
-    assert grew["stimulus"] + misses == 2 * trials
-    assert {k: v for k, v in handed_on.items() if k != "stimulus"} == {
-        k: v for k, v in before[1].items() if k != "stimulus"}
+    handed = {name: handed_on[name] - before[1][name] for name in handed_on}
+    assert grew == {"sign_up": 1, "bundle": grew["bundle"], "stimulus": 3 * trials,
+                    "answer": trials, "complete": 1}
+    assert grew["bundle"] in (1, 2) and handed == {
+        "sign_up": 0, "bundle": 2 - grew["bundle"], "stimulus": 0, "answer": 0, "complete": 0}
     assert getattr(reference.app.state, "participant_lane", None) is None  # type: ignore[attr-defined]
 
 
@@ -182,18 +200,26 @@ def test_every_request_the_lane_does_not_serve_gets_the_reference_answer(
             content=b'{"ratings": {}, "watched_ms": 1, "pad": "' + b"x" * 20_000 + b'"}',
             headers={"content-type": "application/json"})),
         ("unknown study", lambda c: _sign_up(c, "no-such-study", "W9")),
+        ("a resume", lambda c: _sign_up(c, slug, "EDGE")),
+        ("an MTurk preview", lambda c: c.post(f"/api/v1/studies/{slug}/sessions", json={
+            "platform": "mturk", "worker_id": "P1",
+            "assignment_id": "ASSIGNMENT_ID_NOT_AVAILABLE"})),
+        ("a worker id too long", lambda c: _sign_up(c, slug, "W" * 201)),
         ("sign-up with a bad platform", lambda c: c.post(
             f"/api/v1/studies/{slug}/sessions", json={"platform": "fax", "worker_id": "W"})),
         ("completing too early", lambda c: c.post(f"/api/v1/sessions/{token}/complete")),
         ("completing an unknown session", lambda c: c.post("/api/v1/sessions/zzz/complete")),
         ("unknown stimulus", lambda c: c.get("/api/v1/stimuli/2147483647.json")),
         ("stimulus id out of range", lambda c: c.get("/api/v1/stimuli/2147483648.json")),
+        ("the bundle of an unknown session", lambda c: c.get(
+            "/api/v1/sessions/" + "y" * 43 + "/stimuli.json")),
     ]
     for name, send in cases:
         served_before, handed_before = _counts(lane)
         expected = send(reference)
         got = send(lane)
-        assert (got.status_code, got.json()) == (expected.status_code, expected.json()), name
+        assert (got.status_code, _tokenless(got.json())) == (
+            expected.status_code, _tokenless(expected.json())), name
         assert got.status_code >= 200, name
         served_after, handed_after = _counts(lane)
         assert sum(handed_after.values()) == sum(handed_before.values()) + 1, name
@@ -235,3 +261,39 @@ def test_a_lane_that_would_wait_for_a_lock_hands_the_request_on(
     assert handed_after["answer"] == handed_before["answer"] + 1
     with app_state.sessionmaker() as db:
         assert db.scalars(select(Answer).where(Answer.trial_id == trial["id"])).one()
+
+
+def test_sign_ups_and_completions_off_the_common_case_are_the_references(
+    lane: TestClient, slug: str
+) -> None:
+    state = lane.app.state  # type: ignore[attr-defined]
+    # A finished session: completing it again, and signing the same worker up again.
+    session = _sign_up(lane, slug, "DONE").json()
+    for trial in session["trials"]:
+        assert _answer(lane, session["token"], trial).status_code == 201
+    assert lane.post(f"/api/v1/sessions/{session['token']}/complete").status_code == 200
+    _, handed = _counts(lane)
+    again = lane.post(f"/api/v1/sessions/{session['token']}/complete")
+    assert again.status_code == 200 and again.json()["completion_code"] == f"CODE-{slug}"
+    assert _sign_up(lane, slug, "DONE").status_code == 409
+    _, after = _counts(lane)
+    assert (after["complete"], after["sign_up"]) == (handed["complete"] + 1, handed["sign_up"] + 1)
+
+    # A stale session: the next sign-up is the reference's, which releases it first.
+    stale = _sign_up(lane, slug, "STALE").json()
+    with session_scope(state.sessionmaker) as db:
+        db.execute(update(Participant).where(Participant.worker_id == "STALE")
+                   .values(last_active_at=datetime.now(UTC) - timedelta(hours=2)))
+    served_before, handed_before = _counts(lane)
+    assert _sign_up(lane, slug, "NEXT").status_code == 201
+    served_after, handed_after = _counts(lane)
+    assert handed_after["sign_up"] == handed_before["sign_up"] + 1
+    assert served_after["sign_up"] == served_before["sign_up"]
+    with state.sessionmaker() as db:
+        status = db.scalars(select(Participant.status).where(Participant.worker_id == "STALE"))
+        assert status.one() == "abandoned"
+    # The released session resumes through the reference path too, and answers again.
+    resumed = _sign_up(lane, slug, "STALE")
+    assert resumed.status_code == 200 and resumed.json()["resumed"] is True
+    assert _answer(lane, resumed.json()["token"], stale["trials"][0]).status_code == 201
+

@@ -40,6 +40,7 @@ __all__ = [
     "adjust_counts",
     "dataset_rows",
     "dataset_states",
+    "dataset_states_from",
     "rated_stimulus_ids",
     "release_abandoned",
     "seeded_rng",
@@ -65,10 +66,17 @@ def dataset_states(
     """
     if datasets is None:
         datasets = dataset_rows(session, study_id)
-    counts: dict[int, dict[int, int]] = {d: {} for d, _, _ in datasets}
-    for dataset_id, stimulus_id, n in stimulus_counts(session, study_id):
-        counts[dataset_id][stimulus_id] = n
-    return [DatasetState(d, k, counts[d]) for d, _, k in datasets]
+    return dataset_states_from(datasets, stimulus_counts(session, study_id))
+
+
+def dataset_states_from(
+    datasets: Sequence[tuple[int, str, int]], counts: Iterable[tuple[int, int, int]]
+) -> list[DatasetState]:
+    """``DatasetState`` of each dataset from its rows and ``(dataset, stimulus, n)`` counts."""
+    by_dataset: dict[int, dict[int, int]] = {d: {} for d, _, _ in datasets}
+    for dataset_id, stimulus_id, n in counts:
+        by_dataset[dataset_id][stimulus_id] = n
+    return [DatasetState(d, k, by_dataset[d]) for d, _, k in datasets]
 
 
 def adjust_counts(session: Session, stimulus_ids: Iterable[int], delta: int) -> None:

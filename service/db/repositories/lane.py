@@ -21,7 +21,24 @@ from sqlalchemy.engine import Connection
 
 from service.db.base import UtcDateTime
 
-__all__ = ["AnswerContext", "answer_context", "stimulus_cache_key", "store_new_answer"]
+__all__ = [
+    "AnswerContext",
+    "CompletionContext",
+    "StudyRow",
+    "add_participant",
+    "answer_context",
+    "completion_context",
+    "dataset_rows",
+    "has_stale_sessions",
+    "has_worker",
+    "mark_completed",
+    "raise_counts",
+    "session_stimuli",
+    "stimulus_cache_key",
+    "stimulus_counts",
+    "store_new_answer",
+    "study_for_sign_up",
+]
 
 _ANSWER_CONTEXT = """
 SELECT p.id, p.status, s.status, s.items, t.id, t.kind, t.attention_expected, a.id,
@@ -50,6 +67,76 @@ SELECT s.status, s.slug, s.created_at, m.gait_id
 FROM stimulus m JOIN study s ON s.id = m.study_id
 WHERE m.id = :stimulus_id
 """
+# Sign-up. PostgreSQL serialises allocations on the study's row (as require_study does);
+# SQLite's unit of work already holds the database's write lock.
+_STUDY = """
+SELECT id, slug, title, description, status, consent_text, instructions_text, items,
+       attention_checks, abandon_after_s
+FROM study WHERE slug = :slug{for_update}
+"""
+_HAS_WORKER = """
+SELECT 1 FROM participant
+WHERE study_id = :study_id AND platform = :platform AND worker_id = :worker_id
+"""
+_HAS_STALE = """
+SELECT 1 FROM participant
+WHERE study_id = :study_id AND status = 'in_progress' AND last_active_at < :cutoff
+LIMIT 1
+"""
+_DATASETS = "SELECT id, name, subset_size FROM dataset WHERE study_id = :study_id ORDER BY id"
+_COUNTS = """
+SELECT dataset_id, id, n_allocated FROM stimulus WHERE study_id = :study_id ORDER BY id
+"""
+_INSERT_PARTICIPANT = """
+INSERT INTO participant (study_id, dataset_id, platform, worker_id, assignment_id, hit_id,
+                         turk_submit_to, prolific_study_id, prolific_session_id, status,
+                         user_agent, started_at, last_active_at)
+VALUES (:study_id, :dataset_id, :platform, :worker_id, :assignment_id, :hit_id,
+        :turk_submit_to, :prolific_study_id, :prolific_session_id, :status,
+        :user_agent, :now, :now)
+RETURNING id
+"""
+_INSERT_TOKEN = """
+INSERT INTO session_token (participant_id, token_hash, created_at)
+VALUES (:participant_id, :token_hash, :now)
+"""
+_INSERT_RATING_TRIAL = """
+INSERT INTO trial (participant_id, position, kind, stimulus_id)
+VALUES (:participant_id, :position, :kind, :stimulus_id)
+"""
+_INSERT_CHECK_TRIAL = """
+INSERT INTO trial (participant_id, position, kind, stimulus_id, attention_instruction,
+                   attention_expected)
+VALUES (:participant_id, :position, :kind, :stimulus_id, :attention_instruction, {expected})
+"""
+_TRIAL_IDS = "SELECT id FROM trial WHERE participant_id = :participant_id ORDER BY position"
+_RAISE_COUNTS = "UPDATE stimulus SET n_allocated = n_allocated + :delta WHERE id IN ({ids})"
+# Completion.
+_COMPLETION_CONTEXT = """
+SELECT p.id, p.status, p.platform, p.assignment_id, p.turk_submit_to, s.status, s.slug,
+       s.completion_code, s.prolific_completion_url,
+       (SELECT count(*) FROM trial WHERE trial.participant_id = p.id),
+       (SELECT count(*) FROM answer WHERE answer.participant_id = p.id)
+FROM session_token k
+JOIN participant p ON p.id = k.participant_id
+JOIN study s ON s.id = p.study_id
+WHERE k.token_hash = :token_hash
+"""
+_MARK_COMPLETED = """
+UPDATE participant SET status = 'completed', completed_at = :now, last_active_at = :now
+WHERE id = :participant_id AND status = 'in_progress'
+"""
+# The bundle: a session's clips with what their cache keys need.
+_SESSION_STIMULI = """
+SELECT s.status, s.slug, s.created_at, t.stimulus_id, m.gait_id
+FROM session_token k
+JOIN participant p ON p.id = k.participant_id
+JOIN study s ON s.id = p.study_id
+JOIN trial t ON t.participant_id = p.id
+JOIN stimulus m ON m.id = t.stimulus_id
+WHERE k.token_hash = :token_hash
+ORDER BY t.position
+"""
 _NAMED = re.compile(r"(?<![:\w]):(\w+)")
 _statements: dict[tuple[str, str], str] = {}
 
@@ -59,16 +146,25 @@ def _sql(connection: Connection, text: str) -> str:
     dialect = connection.dialect.name
     found = _statements.get((dialect, text))
     if found is None:
-        found = text.format(ratings="CAST(:ratings AS JSON)" if dialect == "postgresql"
-                            else ":ratings")
+        postgres = dialect == "postgresql"
+        found = text.replace("{ratings}", "CAST(:ratings AS JSON)" if postgres else ":ratings")
+        found = found.replace(
+            "{expected}", "CAST(:attention_expected AS JSON)" if postgres
+            else ":attention_expected"
+        )
+        found = found.replace("{for_update}", " FOR UPDATE" if postgres else "")
         if dialect != "sqlite":
             found = _NAMED.sub(r"%(\1)s", found)
         _statements[(dialect, text)] = found
     return found
 
 
+def _cursor(connection: Connection) -> Any:
+    return connection.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
+
+
 def _execute(connection: Connection, text: str, params: dict[str, Any]) -> Any:
-    cursor = connection.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
+    cursor = _cursor(connection)
     cursor.execute(_sql(connection, text), params)
     return cursor
 
@@ -176,3 +272,146 @@ def stimulus_cache_key(
     if row is None:
         return None
     return str(row[0]), str(row[1]), str(_result_datetime(connection, row[2])), str(row[3])
+
+
+@dataclass(frozen=True)
+class StudyRow:
+    """The study columns a sign-up reads (JSON columns parsed)."""
+
+    id: int
+    slug: str
+    title: str
+    description: str
+    status: str
+    consent_text: str
+    instructions_text: str
+    items: list[dict[str, Any]]
+    attention_checks: list[dict[str, Any]]
+    abandon_after_s: int
+
+
+def study_for_sign_up(connection: Connection, slug: str) -> StudyRow | None:
+    """Study ``slug``, its row locked on PostgreSQL until the unit of work ends; None if none."""
+    row = _execute(connection, _STUDY, {"slug": slug}).fetchone()
+    if row is None:
+        return None
+    return StudyRow(
+        id=int(row[0]), slug=str(row[1]), title=str(row[2]), description=str(row[3]),
+        status=str(row[4]), consent_text=str(row[5]), instructions_text=str(row[6]),
+        items=_json(connection, row[7]), attention_checks=_json(connection, row[8]),
+        abandon_after_s=int(row[9]),
+    )
+
+
+def has_worker(connection: Connection, study_id: int, platform: str, worker_id: str) -> bool:
+    params = {"study_id": study_id, "platform": platform, "worker_id": worker_id}
+    return _execute(connection, _HAS_WORKER, params).fetchone() is not None
+
+
+def has_stale_sessions(connection: Connection, study_id: int, cutoff: datetime) -> bool:
+    """True when a session in progress was last active before ``cutoff`` (one to release)."""
+    params = {"study_id": study_id, "cutoff": _bind_datetime(connection, cutoff)}
+    return _execute(connection, _HAS_STALE, params).fetchone() is not None
+
+
+def dataset_rows(connection: Connection, study_id: int) -> list[tuple[int, str, int]]:
+    """``(id, name, subset_size)`` of the study's datasets, as the assignment repository's."""
+    rows = _execute(connection, _DATASETS, {"study_id": study_id}).fetchall()
+    return [(int(d), str(name), int(k)) for d, name, k in rows]
+
+
+def stimulus_counts(connection: Connection, study_id: int) -> list[tuple[int, int, int]]:
+    """``(dataset_id, stimulus_id, n_allocated)`` of every gait of the study."""
+    rows = _execute(connection, _COUNTS, {"study_id": study_id}).fetchall()
+    return [(int(d), int(s), int(n)) for d, s, n in rows]
+
+
+def add_participant(
+    connection: Connection,
+    participant: dict[str, Any],
+    token_hash: str,
+    trials: list[dict[str, Any]],
+    now: datetime,
+) -> tuple[int, list[int]]:
+    """Insert a participant (``participant``: its columns), its token and its ``trials`` (in
+    position order, each with kind and stimulus_id, attention checks with their instruction and
+    expected answer); returns the participant's id and the trial ids in order."""
+    stamp = _bind_datetime(connection, now)
+    participant_id = int(_execute(
+        connection, _INSERT_PARTICIPANT, {**participant, "now": stamp}
+    ).fetchone()[0])
+    _execute(connection, _INSERT_TOKEN,
+             {"participant_id": participant_id, "token_hash": token_hash, "now": stamp})
+    ratings, checks = [], []
+    for position, trial in enumerate(trials):
+        row = {"participant_id": participant_id, "position": position, **trial}
+        if "attention_expected" in trial:
+            checks.append({**row, "attention_expected": json.dumps(trial["attention_expected"])})
+        else:
+            ratings.append(row)
+    for text, rows in ((_INSERT_RATING_TRIAL, ratings), (_INSERT_CHECK_TRIAL, checks)):
+        if rows:
+            _cursor(connection).executemany(_sql(connection, text), rows)
+    ids = _execute(connection, _TRIAL_IDS, {"participant_id": participant_id}).fetchall()
+    return participant_id, [int(i) for (i,) in ids]
+
+
+def raise_counts(connection: Connection, stimulus_ids: list[int], delta: int) -> None:
+    """Add ``delta`` to ``n_allocated`` of each stimulus, once per occurrence in the list."""
+    by_times: dict[int, list[int]] = {}
+    for stimulus_id in set(stimulus_ids):
+        by_times.setdefault(stimulus_ids.count(stimulus_id), []).append(stimulus_id)
+    for times, ids in by_times.items():
+        names = [f"id{i}" for i in range(len(ids))]
+        text = _RAISE_COUNTS.replace("{ids}", ", ".join(f":{n}" for n in names))
+        params: dict[str, Any] = dict(zip(names, sorted(ids), strict=True))
+        params["delta"] = delta * times
+        _execute(connection, text, params)
+
+
+@dataclass(frozen=True)
+class CompletionContext:
+    """What completing a session needs, read in one query."""
+
+    participant_id: int
+    participant_status: str
+    platform: str
+    assignment_id: str | None
+    turk_submit_to: str | None
+    study_status: str
+    slug: str
+    completion_code: str
+    prolific_completion_url: str | None
+    total: int
+    answered: int
+
+
+def completion_context(connection: Connection, token_hash: str) -> CompletionContext | None:
+    row = _execute(connection, _COMPLETION_CONTEXT, {"token_hash": token_hash}).fetchone()
+    if row is None:
+        return None
+    return CompletionContext(
+        participant_id=int(row[0]), participant_status=str(row[1]), platform=str(row[2]),
+        assignment_id=row[3], turk_submit_to=row[4], study_status=str(row[5]),
+        slug=str(row[6]), completion_code=str(row[7]), prolific_completion_url=row[8],
+        total=int(row[9]), answered=int(row[10]),
+    )
+
+
+def mark_completed(connection: Connection, participant_id: int, now: datetime) -> bool:
+    """Mark a session in progress completed; False if it was not in progress any more."""
+    params = {"participant_id": participant_id, "now": _bind_datetime(connection, now)}
+    return int(_execute(connection, _MARK_COMPLETED, params).rowcount) == 1
+
+
+def session_stimuli(
+    connection: Connection, token_hash: str
+) -> tuple[str, str, str, list[tuple[int, str]]] | None:
+    """``(study status, slug, str(created_at), [(stimulus id, gait id), ...])`` of a session's
+    trials in order; None for an unknown token (or a session without trials)."""
+    rows = _execute(connection, _SESSION_STIMULI, {"token_hash": token_hash}).fetchall()
+    if not rows:
+        return None
+    status, slug, created_at = rows[0][0], rows[0][1], rows[0][2]
+    clips = [(int(r[3]), str(r[4])) for r in rows]
+    return str(status), str(slug), str(_result_datetime(connection, created_at)), clips

@@ -6,10 +6,11 @@ from typing import Annotated
 
 from fastapi import APIRouter, Header, Path, Response
 
-from service.studies.stimuli import StimulusBody, stimulus_body
+from service.studies.sessions import session_stimulus_ids
+from service.studies.stimuli import StimulusBody, bundle, stimulus_body
 from service.web.deps import DbSession
 
-__all__ = ["MAX_STIMULUS_ID", "router", "stimulus_response"]
+__all__ = ["MAX_STIMULUS_ID", "bundle_response", "router", "stimulus_response"]
 
 router = APIRouter(prefix="/api/v1", tags=["participant"])
 
@@ -57,6 +58,38 @@ def stimulus_response(
         headers["Content-Encoding"] = "gzip"
         return Response(body.gzip, media_type="application/json", headers=headers)
     return Response(body.json, media_type="application/json", headers=headers)
+
+
+@router.get(
+    "/sessions/{token}/stimuli.json",
+    responses={
+        200: {"description": "{stimuli: [clip, ...]}: each clip as /stimuli/{id}.json gives it"},
+        404: {"description": "Unknown token, or a study that is not open or paused"},
+    },
+)
+def get_session_stimuli(
+    token: str,
+    db: DbSession,
+    accept_encoding: Annotated[str | None, Header()] = None,
+) -> Response:
+    """Every clip of a session in one download, in trial order, each once.
+
+    The participant page fetches it right after sign-up, so no trial waits for its clip; each
+    trial's `stimulus_url` gives the same clip alone.
+    """
+    bodies = [stimulus_body(db, stimulus_id) for stimulus_id in session_stimulus_ids(db, token)]
+    return bundle_response(bodies, accept_encoding)
+
+
+def bundle_response(bodies: list[StimulusBody], accept_encoding: str | None) -> Response:
+    """A session's bundle as a response, gzipped when accepted (shared with the lane)."""
+    use_gzip = _accepts_gzip(accept_encoding)
+    # The clips of a session never change; the token in the URL makes the answer private.
+    headers = {"Cache-Control": "private, max-age=86400", "Vary": "Accept-Encoding"}
+    if use_gzip:
+        headers["Content-Encoding"] = "gzip"
+    return Response(bundle(bodies, gzip=use_gzip), media_type="application/json",
+                    headers=headers)
 
 
 def _accepts_gzip(accept_encoding: str | None) -> bool:

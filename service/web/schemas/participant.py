@@ -61,6 +61,7 @@ class TrialOut(BaseModel):
     id: int
     position: int
     kind: Literal["rating", "attention_check"]
+    stimulus_id: int = Field(description="The clip's id, as in the session's stimuli bundle")
     stimulus_url: str
     items: list[dict[str, Any]]
     instruction: str | None = Field(description="The attention check's instruction, else null")

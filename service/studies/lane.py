@@ -1,0 +1,158 @@
+"""The common cases of the participant's journey, on a bare connection: the lane's use cases.
+
+``service.studies.sessions`` is the reference and answers every case. These functions answer
+only the cases a study sends thousands of times, with a few hand-written statements
+(``service.db.repositories.lane``) instead of the ORM:
+
+* a sign-up of a new worker to an open study with no stale session to release;
+* a first answer to a trial of a session in progress in an open or paused study;
+* the completion of a session in progress whose trials are all answered.
+
+For anything else they return None having written nothing the caller will keep (it rolls the
+unit of work back), and the caller hands the request to the reference path, so every error and
+every rare path (a resume, a release, a duplicate, a conflict) keeps one implementation and one
+message. The rules and the values written are the reference's: the allocation policy, the
+answer's columns (``answer_values``), the session view (``session_view``) and the completion
+(``completion_for``) are shared, and tests compare the rows both paths write.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timedelta
+from typing import Any
+
+from sqlalchemy.engine import Connection
+
+from service.core.study.assignment import allocate
+from service.core.study.design import items_from_json, validate_ratings
+from service.db.models.study import ParticipantStatus, Study, StudyStatus, Trial
+from service.db.repositories import lane as lane_repo
+from service.db.repositories.assignment import dataset_states_from, seeded_rng
+from service.studies import sessions
+from service.studies.tokens import hash_token, new_token
+
+__all__ = ["try_complete", "try_sign_up", "try_store_new_answer"]
+
+_LIVE_STUDY = frozenset({StudyStatus.OPEN.value, StudyStatus.PAUSED.value})
+_IN_PROGRESS = ParticipantStatus.IN_PROGRESS.value
+
+
+def try_sign_up(
+    connection: Connection, slug: str, sign_up: sessions.SignUp, now: datetime
+) -> sessions.SessionView | None:
+    """Allocate a new worker's session in study ``slug``, or None (nothing to keep)."""
+    if sessions.is_mturk_preview(sign_up):
+        return None
+    worker_id = sessions.check_sign_up(sign_up)  # Unprocessable: the reference answers it
+    study = lane_repo.study_for_sign_up(connection, slug)
+    if study is None or study.status != StudyStatus.OPEN.value:
+        return None
+    if lane_repo.has_worker(connection, study.id, sign_up.platform, worker_id):
+        return None  # a resume
+    if lane_repo.has_stale_sessions(
+        connection, study.id, now - timedelta(seconds=study.abandon_after_s)
+    ):
+        return None  # the reference releases them first
+    checks = list(study.attention_checks)
+    datasets = lane_repo.dataset_rows(connection, study.id)
+    states = dataset_states_from(datasets, lane_repo.stimulus_counts(connection, study.id))
+    try:
+        allocation = allocate(states, len(checks), seeded_rng(None))
+    except ValueError:
+        return None  # the reference answers the conflict
+    token = new_token()
+    planned = sessions.planned_trials(allocation, checks)
+    participant_id, trial_ids = lane_repo.add_participant(
+        connection,
+        sessions.participant_values(study.id, allocation.dataset_id, sign_up, worker_id),
+        hash_token(token),
+        planned,
+        now,
+    )
+    lane_repo.raise_counts(connection, list(allocation.stimulus_ids), +1)
+    trials = [
+        (Trial(id=trial_id, participant_id=participant_id, position=position, **row), None)
+        for position, (trial_id, row) in enumerate(zip(trial_ids, planned, strict=True))
+    ]
+    dataset_name = next(name for id_, name, _ in datasets if id_ == allocation.dataset_id)
+    return sessions.session_view(
+        _study(study),
+        sessions.new_participant(participant_id, study.id, allocation.dataset_id, sign_up,
+                                 worker_id, now),
+        dataset_name,
+        trials,
+        token=token,
+        resumed=False,
+    )
+
+
+def _study(row: lane_repo.StudyRow) -> Study:
+    # A detached object for the shared view; never added to a session.
+    return Study(
+        id=row.id, slug=row.slug, title=row.title, description=row.description,
+        status=row.status, consent_text=row.consent_text,
+        instructions_text=row.instructions_text, items=row.items,
+        attention_checks=row.attention_checks, abandon_after_s=row.abandon_after_s,
+    )
+
+
+def try_store_new_answer(
+    connection: Connection, token: str, trial_id: int, answer_in: sessions.AnswerIn,
+    now: datetime,
+) -> sessions.AnswerOutcome | None:
+    """Store a first answer to ``trial_id`` and return its outcome, or None (nothing to keep)."""
+    if len(token) not in sessions.TOKEN_LENGTHS or answer_in.watched_ms < 0:
+        return None
+    context = lane_repo.answer_context(connection, hash_token(token), trial_id)
+    if (
+        context is None
+        or context.trial_id is None
+        or context.trial_kind is None
+        or context.answered_already
+        or context.participant_status != _IN_PROGRESS
+        or context.study_status not in _LIVE_STUDY
+    ):
+        return None
+    try:
+        ratings = validate_ratings(items_from_json(context.items), answer_in.ratings)
+    except ValueError:
+        return None
+    values = sessions.answer_values(
+        context.trial_id, context.trial_kind, context.attention_expected,
+        context.participant_id, ratings, answer_in, now,
+    )
+    if not lane_repo.store_new_answer(connection, values):
+        return None  # a concurrent first answer won: the reference path tells which
+    return sessions.AnswerOutcome(
+        created=True,
+        trial_id=context.trial_id,
+        received_at=now,
+        # Counted before this insert, in the same transaction.
+        answered=context.answered + 1,
+        total=context.total,
+    )
+
+
+def try_complete(
+    connection: Connection, token: str, now: datetime
+) -> sessions.Completion | None:
+    """Complete a session whose trials are all answered, or None (nothing to keep)."""
+    if len(token) not in sessions.TOKEN_LENGTHS:
+        return None
+    context = lane_repo.completion_context(connection, hash_token(token))
+    if (
+        context is None
+        or context.participant_status != _IN_PROGRESS
+        or context.study_status not in _LIVE_STUDY
+        or context.answered < context.total
+        or not lane_repo.mark_completed(connection, context.participant_id, now)
+    ):
+        return None
+    details: dict[str, Any] = {
+        "platform": context.platform,
+        "assignment_id": context.assignment_id,
+        "turk_submit_to": context.turk_submit_to,
+    }
+    return sessions.completion_for(
+        context.completion_code, context.prolific_completion_url, **details
+    )
