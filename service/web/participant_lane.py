@@ -22,22 +22,26 @@ FastAPI routes unchanged, with the body the lane read handed on; nothing the lan
 answers and the OpenAPI description; with ``DEMEANOR_PARTICIPANT_LANE=false`` they serve
 everything, and tests compare the two paths' answers and rows.
 
-The lane's database work runs synchronously on the event loop, one unit of work at a time, on
-one connection of its own that never waits for a lock: on SQLite it takes this process' write
-lock only when free and has no busy timeout; on PostgreSQL a short ``lock_timeout`` bounds any
-row-lock wait. When it would wait, the request goes to the reference path, which waits in a
-worker thread; so a unit of work that holds a lock across awaits in a thread is never blocked by
-the loop it needs. A unit of work on the loop never awaits, so it never holds a lock across one.
+On SQLite the lane's database work runs synchronously on the event loop, one unit of work at a
+time, on one connection that never waits for a lock: it takes this process' write lock only
+when free and has no busy timeout. When it would wait, the request goes to the reference path,
+which waits in a worker thread; so a unit of work that holds the lock across awaits in a thread
+is never blocked by the loop it needs, and a unit of work on the loop never awaits, so it never
+holds the lock across one. On PostgreSQL, whose commits wait for the disk, the units of work
+run in a few worker threads of the lane's (``LaneDatabase``).
 """
 
 from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Callable
+import threading
+from collections.abc import Awaitable, Callable
 from dataclasses import asdict
 from typing import Any, TypeVar
 
+import anyio
+import anyio.to_thread
 import orjson
 from pydantic import BaseModel, ValidationError
 from sqlalchemy import Engine
@@ -46,7 +50,7 @@ from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.db.base import utcnow
-from service.db.engine import begin_write_on
+from service.db.engine import WriteLockBusy, begin_write_on
 from service.db.repositories import lane as lane_repo
 from service.errors import DemeanorError
 from service.studies import lane as lane_cases
@@ -67,52 +71,63 @@ _COMPLETE_PATH = re.compile(r"/api/v1/sessions/([^/]+)/complete")
 _STIMULUS_PATH = re.compile(r"/api/v1/stimuli/([0-9]{1,10})\.json")
 _BUNDLE_PATH = re.compile(r"/api/v1/sessions/([^/]+)/stimuli\.json")
 _MAX_ID = 2**31 - 1
-# PostgreSQL: the longest the loop may wait for a row lock before the request goes to a thread.
-_PG_LOCK_TIMEOUT = "50ms"
+# How many of a process' lane units of work run at once on PostgreSQL (see LaneDatabase), each
+# on a connection of the lane's own: few, beside the routes' pool, well within max_connections.
+LANE_THREADS = 8
+# PostgreSQL: how long a lane unit of work (in its thread) may wait for a row lock before the
+# request goes to the reference path instead.
+_PG_LOCK_TIMEOUT = "2s"
 
 
 class LaneDatabase:
-    """The lane's own connection (opened on first use, replaced after an error), and counters.
+    """The lane's connections (opened on first use, replaced after an error), and counters.
 
-    Only the event loop's thread uses it, one unit of work at a time: no pool checkout and no
-    pre-ping per request. ``served`` counts the requests the lane answered by route, and
-    ``handed_on`` those it passed to the reference routes.
+    SQLite: one unit of work at a time on the event loop, on one connection (no pool checkout,
+    no pre-ping per request); it never waits for a lock (module docstring). PostgreSQL: a
+    commit waits for the WAL to reach the disk, milliseconds on these machines, and on the
+    loop it would hold up every other request of the process; there the units of work run in
+    up to ``LANE_THREADS`` worker threads, each on an idle connection of the lane's, so commits
+    overlap and the database groups them.
+
+    ``served`` counts the requests the lane answered by route, ``handed_on`` those it passed to
+    the reference routes.
     """
 
     def __init__(self, engine: Engine) -> None:
         self.engine = engine
         self.database_url = str(engine.url)
-        self._connection: Connection | None = None
+        self.on_loop = engine.dialect.name == "sqlite"
+        self._idle: list[Connection] = []
+        self._idle_lock = threading.Lock()
+        self._limiter: anyio.CapacityLimiter | None = None
         self.served: dict[str, int] = dict.fromkeys(_ROUTES, 0)
         self.handed_on: dict[str, int] = dict.fromkeys(_ROUTES, 0)
 
-    def connection(self) -> Connection:
-        if self._connection is None:
-            connection = self.engine.connect()
-            try:
-                # Never wait for a lock (see the module docstring).
-                if connection.dialect.name == "sqlite":
-                    connection.exec_driver_sql("PRAGMA busy_timeout=0")
-                elif connection.dialect.name == "postgresql":
-                    connection.exec_driver_sql(f"SET lock_timeout = '{_PG_LOCK_TIMEOUT}'")
-                connection.commit()
-            except BaseException:
-                connection.close()
-                raise
-            self._connection = connection
-        return self._connection
+    async def run(self, work: Callable[[Connection], T | None], *, write: bool) -> T | None:
+        """``work`` in one unit of work: committed when it returns a result, rolled back when
+        it returns None or raises (then None: hand the request on)."""
+        if self.on_loop:
+            return self._unit(work, write)
+        if self._limiter is None:
+            self._limiter = anyio.CapacityLimiter(LANE_THREADS)
+        return await anyio.to_thread.run_sync(self._unit, work, write, limiter=self._limiter)
 
-    def run(self, work: Callable[[Connection], T | None], *, write: bool) -> T | None:
-        """``work`` in one unit of work on the lane's connection: committed when it returns a
-        result, rolled back when it returns None or raises (then None: hand the request on)."""
+    def _unit(self, work: Callable[[Connection], T | None], write: bool) -> T | None:
         try:
-            connection = self.connection()
+            connection = self._take()
+        except Exception:  # the database is unreachable: the reference path says so
+            _log.debug("participant lane: no connection", exc_info=True)
+            return None
+        try:
             if write:
                 begin_write_on(connection, wait=False)
             else:
                 connection.begin()
-        except Exception:  # the write lock is taken, or the database is unreachable
-            self.discard()
+        except WriteLockBusy:
+            self._give(connection)  # nothing began; the reference path waits in a thread
+            return None
+        except Exception:
+            self._discard(connection)
             return None
         try:
             result = work(connection)
@@ -120,28 +135,48 @@ class LaneDatabase:
                 connection.rollback()
             else:
                 connection.commit()
-            return result
         except DemeanorError:
             connection.rollback()  # an expected error: the reference path answers it
-            return None
+            result = None
         except Exception:
             _log.debug("participant lane: request handed on after an error", exc_info=True)
-            self.discard()
+            self._discard(connection)
             return None
+        self._give(connection)
+        return result
 
-    def discard(self) -> None:
-        """Drop the connection (rolling back whatever it began): the next use opens a new one."""
-        connection, self._connection = self._connection, None
-        if connection is not None:
-            try:
-                connection.invalidate()
-                connection.close()
-            except Exception:  # already broken: nothing more to release
-                _log.debug("closing the lane's broken connection failed", exc_info=True)
+    def _take(self) -> Connection:
+        with self._idle_lock:
+            if self._idle:
+                return self._idle.pop()
+        connection = self.engine.connect()
+        try:
+            if connection.dialect.name == "sqlite":
+                connection.exec_driver_sql("PRAGMA busy_timeout=0")  # never wait on the loop
+            elif connection.dialect.name == "postgresql":
+                connection.exec_driver_sql(f"SET lock_timeout = '{_PG_LOCK_TIMEOUT}'")
+            connection.commit()
+        except BaseException:
+            connection.close()
+            raise
+        return connection
+
+    def _give(self, connection: Connection) -> None:
+        with self._idle_lock:
+            self._idle.append(connection)
+
+    def _discard(self, connection: Connection) -> None:
+        """Drop a connection after an error (rolling back whatever it began)."""
+        try:
+            connection.invalidate()
+            connection.close()
+        except Exception:  # already broken: nothing more to release
+            _log.debug("closing the lane's broken connection failed", exc_info=True)
 
     def close(self) -> None:
-        connection, self._connection = self._connection, None
-        if connection is not None:
+        with self._idle_lock:
+            idle, self._idle = self._idle, []
+        for connection in idle:
             connection.close()
 
 
@@ -162,18 +197,18 @@ class ParticipantLane:
         body: bytes | None = b""
         try:
             if name == "stimulus":
-                response = self._stimulus(scope, database, int(found.group(1)))
+                response = await self._stimulus(scope, database, int(found.group(1)))
             elif name == "bundle":
-                response = self._bundle(scope, database, found.group(1))
+                response = await self._bundle(scope, database, found.group(1))
             elif name == "complete":  # its route reads no body either
-                response = self._complete(database, found.group(1))
+                response = await self._complete(database, found.group(1))
             else:
                 body = await self._small_json_body(scope, receive)
                 if body is None:  # no declared length, too large, not JSON: the routes decide
                     database.handed_on[name] += 1
                     await self.app(scope, receive, send)
                     return
-                response = _HANDLERS[name](self, scope, database, found, body)
+                response = await _HANDLERS[name](self, scope, database, found, body)
         except Exception:  # a bug, not a request's fault: the reference path still answers
             _log.exception("participant lane failed on %s; handed on", scope["path"])
             response = None
@@ -196,7 +231,7 @@ class ParticipantLane:
             return None
         return await _read_body(receive)
 
-    def _sign_up(
+    async def _sign_up(
         self, scope: Scope, database: LaneDatabase, found: re.Match[str], body: bytes
     ) -> _Response | None:
         slug = found.group(1)
@@ -205,7 +240,7 @@ class ParticipantLane:
             return None
         user_agent = _text(_headers(scope).get(b"user-agent"))
         request = sessions.SignUp(**sign_up.model_dump(), user_agent=user_agent)
-        view = database.run(
+        view = await database.run(
             lambda c: lane_cases.try_sign_up(c, slug, request, utcnow()), write=True
         )
         if view is None:
@@ -215,7 +250,7 @@ class ParticipantLane:
             201, SessionOut.model_validate(view, from_attributes=True).model_dump_json()
         )
 
-    def _answer(
+    async def _answer(
         self, scope: Scope, database: LaneDatabase, found: re.Match[str], body: bytes
     ) -> _Response | None:
         token, trial_id = found.group(1), int(found.group(2))
@@ -229,7 +264,7 @@ class ParticipantLane:
             client_shown_at=parsed.client_shown_at,
             client_answered_at=parsed.client_answered_at,
         )
-        outcome = database.run(
+        outcome = await database.run(
             lambda c: lane_cases.try_store_new_answer(c, token, trial_id, answer_in, utcnow()),
             write=True,
         )
@@ -244,20 +279,20 @@ class ParticipantLane:
         )
         return _JSONResponse(201, ack.model_dump_json())
 
-    def _complete(self, database: LaneDatabase, token: str) -> _Response | None:
-        completion = database.run(
+    async def _complete(self, database: LaneDatabase, token: str) -> _Response | None:
+        completion = await database.run(
             lambda c: lane_cases.try_complete(c, token, utcnow()), write=True
         )
         if completion is None:
             return None
         return _JSONResponse(200, orjson.dumps(asdict(completion)))
 
-    def _stimulus(
+    async def _stimulus(
         self, scope: Scope, database: LaneDatabase, stimulus_id: int
     ) -> _Response | None:
         if not 1 <= stimulus_id <= MAX_STIMULUS_ID:
             return None
-        found = database.run(
+        found = await database.run(
             lambda c: lane_repo.stimulus_cache_key(c, stimulus_id), write=False
         )
         if found is None:
@@ -277,10 +312,10 @@ class ParticipantLane:
         )
 
 
-    def _bundle(self, scope: Scope, database: LaneDatabase, token: str) -> _Response | None:
+    async def _bundle(self, scope: Scope, database: LaneDatabase, token: str) -> _Response | None:
         if len(token) not in sessions.TOKEN_LENGTHS:
             return None
-        found = database.run(
+        found = await database.run(
             lambda c: lane_repo.session_stimuli(c, hash_token(token)), write=False
         )
         if found is None:
@@ -322,7 +357,8 @@ class _JSONResponse:
 
 _Response = Response | _JSONResponse
 _Handler = Callable[
-    [ParticipantLane, Scope, LaneDatabase, re.Match[str], bytes], _Response | None
+    [ParticipantLane, Scope, LaneDatabase, re.Match[str], bytes],
+    Awaitable[_Response | None],
 ]
 _HANDLERS: dict[str, _Handler] = {
     "sign_up": ParticipantLane._sign_up,

@@ -230,9 +230,11 @@ def test_every_request_the_lane_does_not_serve_gets_the_reference_answer(
     assert [dict(a.ratings) for a in stored] == [AGREE if first["kind"] != "rating" else RATINGS]
 
 
-def test_a_lane_that_would_wait_for_a_lock_hands_the_request_on(
+def test_a_lock_held_elsewhere_never_blocks_the_loop_and_the_answer_is_stored(
     lane: TestClient, slug: str, database_kind: str
 ) -> None:
+    """SQLite: the lane (on the loop) hands the answer on and the reference path waits for the
+    write lock in a thread. PostgreSQL: the lane's own thread waits for the row lock."""
     token = _sign_up(lane, slug, "LOCK").json()["token"]
     trial = lane.get(f"/api/v1/sessions/{token}").json()["trials"][0]
     app_state = lane.app.state  # type: ignore[attr-defined]
@@ -258,7 +260,8 @@ def test_a_lane_that_would_wait_for_a_lock_hands_the_request_on(
     # The reference path waited for the lock in a worker thread, then stored the answer.
     assert time.monotonic() - started >= 0.3
     _, handed_after = _counts(lane)
-    assert handed_after["answer"] == handed_before["answer"] + 1
+    handed = 1 if database_kind == "sqlite" else 0
+    assert handed_after["answer"] == handed_before["answer"] + handed
     with app_state.sessionmaker() as db:
         assert db.scalars(select(Answer).where(Answer.trial_id == trial["id"])).one()
 
