@@ -48,6 +48,8 @@ class Settings(BaseSettings):
     # Serve the common case of answers and cached stimuli in the participant lane
     # (service.web.participant_lane); false sends every request through the FastAPI routes.
     participant_lane: bool = True
+    # Build the stimulus cache of open studies in the background at start (service.studies).
+    warm_stimuli: bool = True
     # Mount POST /api/v1/echo-size, the floor benchmarks/classify.py measures /classify against
     # (off in production: it reads any body up to max_body_bytes and does nothing with it).
     benchmark_routes: bool = False

@@ -14,7 +14,7 @@ from __future__ import annotations
 import hashlib
 import threading
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,6 +41,7 @@ __all__ = [
     "stimulus_cache",
     "stimulus_cache_key",
     "stimulus_payload",
+    "warm_cache",
 ]
 
 JOINT_DECIMALS = 4
@@ -236,3 +237,36 @@ def stimulus_body(
         body = _build(session, stimulus_id)
         cache.put(key, body)
     return body
+
+
+def warm_cache(
+    factory: Callable[[], Session],
+    *,
+    cache: StimulusCache | None = None,
+    stop: threading.Event | None = None,
+) -> int:
+    """Build the cache entries of every clip of the open and paused studies; returns how many.
+
+    Run in the background when a server starts, so that the first participants of a study
+    (an MTurk batch arrives within a minute) do not each wait for their clips' compression.
+    Stops early when ``stop`` is set or the cache would evict what it just built.
+    """
+    cache = stimulus_cache if cache is None else cache
+    with factory() as session:
+        ids = list(session.scalars(
+            select(Stimulus.id).join(Study, Study.id == Stimulus.study_id)
+            .where(Study.status.in_(_SERVED_STATUSES)).order_by(Stimulus.id)
+        ))
+    built = 0
+    for stimulus_id in ids:
+        if stop is not None and stop.is_set():
+            break
+        with factory() as session:
+            try:
+                stimulus_body(session, stimulus_id, cache=cache)
+            except NotFound:  # deleted or closed meanwhile
+                continue
+        built += 1
+        if cache.total_bytes > 0.9 * cache.max_bytes:
+            break
+    return built

@@ -6,8 +6,11 @@ the engine and session factory and puts them, with the settings, on ``app.state`
 
 from __future__ import annotations
 
+import logging
+import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import FastAPI
 from starlette.middleware.gzip import GZipMiddleware
@@ -16,6 +19,7 @@ from starlette.types import ASGIApp
 from service.config import Settings, get_settings
 from service.db.engine import make_engine, make_sessionmaker
 from service.jobs.embedded import start_jobs
+from service.studies.stimuli import warm_cache
 from service.web.auth import bootstrap_admin, install_sessions
 from service.web.body_limit import BodyLimitMiddleware
 from service.web.deps import engine_pool_options
@@ -23,6 +27,8 @@ from service.web.error_handlers import install_error_handlers
 from service.web.participant_lane import LaneDatabase, ParticipantLane
 
 __all__ = ["create_app"]
+
+_log = logging.getLogger(__name__)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -39,9 +45,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if settings.participant_lane:
             app.state.participant_lane = LaneDatabase(engine)
         jobs = start_jobs(app.state, settings)  # the job system, and its embedded worker
+        warming = _Warming(app.state.sessionmaker) if settings.warm_stimuli else None
+        app.state.stimulus_warming = warming
         try:
             yield
         finally:
+            if warming is not None:
+                warming.stop()
             jobs.stop()
             lane = getattr(app.state, "participant_lane", None)
             if lane is not None:
@@ -66,6 +76,29 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(GZipMiddleware, minimum_size=1024, compresslevel=6)
     app.state.lane_max_body_bytes = settings.max_participant_body_bytes
     return app
+
+
+class _Warming:
+    """The background build of the stimulus cache (``stimuli.warm_cache``)."""
+
+    def __init__(self, factory: Any) -> None:
+        self.done = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(factory,),
+                                        name="demeanor-warm-stimuli", daemon=True)
+        self._thread.start()
+
+    def _run(self, factory: Any) -> None:
+        try:
+            warm_cache(factory, stop=self._stop)
+        except Exception:  # a cold cache only costs the first participants a little time
+            _log.warning("warming the stimulus cache failed", exc_info=True)
+        finally:
+            self.done.set()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
 
 
 class _DemeanorApp(FastAPI):

@@ -138,7 +138,9 @@ def app(migrated_url: str, tmp_path: Path) -> Any:
     from service.web.app import create_app
 
     return create_app(
-        Settings(database_url=migrated_url, embedded_worker=False, data_dir=tmp_path)
+        # No background cache build: this database holds every test's studies.
+        Settings(database_url=migrated_url, embedded_worker=False, data_dir=tmp_path,
+                 warm_stimuli=False)
     )
 
 

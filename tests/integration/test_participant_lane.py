@@ -22,7 +22,8 @@ from sqlalchemy import select, text, update
 
 from service.config import Settings
 from service.db.engine import session_scope
-from service.db.models.study import Answer, Participant, Trial
+from service.db.models.study import Answer, Participant, Stimulus, Study, Trial
+from service.studies.stimuli import stimulus_body
 from service.web.app import create_app
 
 RATINGS = {"submissive": 2, "withdrawn": 1, "dominant": 4, "confident": 5}
@@ -36,7 +37,7 @@ _VOLATILE = {"id", "worker_id", "prolific_session_id", "started_at", "last_activ
 
 def _client(url: str, folder: Path, *, lane: bool) -> Iterator[TestClient]:
     settings = Settings(database_url=url, embedded_worker=False, data_dir=folder,
-                        participant_lane=lane)
+                        participant_lane=lane, warm_stimuli=False)
     with TestClient(create_app(settings)) as client:
         yield client
 
@@ -300,3 +301,30 @@ def test_sign_ups_and_completions_off_the_common_case_are_the_references(
     assert resumed.status_code == 200 and resumed.json()["resumed"] is True
     assert _answer(lane, resumed.json()["token"], stale["trials"][0]).status_code == 201
 
+
+
+def test_a_starting_server_builds_the_clips_of_open_studies_in_the_background(
+    migrated_url: str, tmp_path: Path, study_factory: Callable[..., str]
+) -> None:
+    from service.db.engine import make_engine, make_sessionmaker
+    from service.studies.stimuli import StimulusCache, warm_cache
+
+    engine = make_engine(migrated_url)
+    try:
+        factory = make_sessionmaker(engine)
+        open_slug = study_factory(factory, "warm", datasets=(("A", 5, 2),))
+        study_factory(factory, "cold", datasets=(("A", 4, 2),), status="closed")
+        cache = StimulusCache()
+        built = warm_cache(factory, cache=cache)
+        assert built >= 5  # every clip of every open study of this database, these 5 among them
+        with factory() as db:
+            ids = db.scalars(select(Stimulus.id).join(Study).where(Study.slug == open_slug))
+            for stimulus_id in ids:
+                assert stimulus_body(db, stimulus_id, cache=cache) is not None
+        assert cache.misses == built  # ... and the bodies above were all hits
+    finally:
+        engine.dispose()
+    settings = Settings(database_url=migrated_url, embedded_worker=False, data_dir=tmp_path)
+    with TestClient(create_app(settings)) as client:
+        warming = client.app.state.stimulus_warming  # type: ignore[attr-defined]
+        assert warming.done.wait(120)
