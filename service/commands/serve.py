@@ -138,6 +138,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--port is {args.port}; expected 1..65535")
     import uvicorn
 
+    from service.web.http_protocol import CoalescingHttpToolsProtocol
+
     settings = get_settings()
     seeded = prepare_database(settings, demo=not args.no_demo)
     if seeded:
@@ -158,5 +160,7 @@ def run(args: argparse.Namespace) -> int:
         # Keep-alive outlasts a participant's wait between requests under load (default 5 s):
         # a connection closed just as the client reuses it is a failed request.
         timeout_keep_alive=30,
+        # httptools, with a response's head and body sent in one write (service.web).
+        http=CoalescingHttpToolsProtocol,
     )
     return 0
