@@ -4,11 +4,12 @@ For each database, real ``demeanor serve`` processes on 127.0.0.1 (SQLite: one p
 temporary file; PostgreSQL: two processes on one database created for the run, the crowd spread
 over both ports), the demo study (179 gaits: CMU 6, ICT 6, BML 12 per participant, one attention
 check), then ``demeanor simulate``'s crowd (``service.simulation``) with N participants at
-concurrency C: a closed loop, no think time. One participant is one sign-up, one download and one
-answer per trial (7 or 13 trials) and one completion: 16 or 28 requests.
+concurrency C: a closed loop, no think time. One participant is what the study page sends: one
+sign-up, one download of the session's clips (one bundle, gzip), one answer per trial (7 or 13
+trials) and one completion: 10 or 16 requests (psiTurk's participant in ANCHORS.md is 13).
 
 Reported per run: participants (completed sessions) and answers per second, p50/p99 latency per
-request type (session = allocation, stimulus, answer, complete), answers sent, acknowledged and
+request type (session = allocation, stimulus = the bundle, answer, complete), answers sent, acknowledged and
 stored (counted in the database afterwards; stored must equal acknowledged), failures by status,
 and the answer rows already in the database before the run (runs share one database per backend,
 so later runs show whether speed stays flat as the tables grow). Compared with ANCHORS.md's
