@@ -680,12 +680,25 @@ def _frame_stage_py(
     speed: NDArray[np.float64],
     accel: NDArray[np.float64],
     jerk: NDArray[np.float64],
+    sines: NDArray[np.float64],
 ) -> None:
     """The heading (fx, fz: (N, T)) and ``_frame_values`` of ``frames`` (N, T, 16, 3), run on
-    its (16, 3, N, T) view."""
-    for n in range(frames.shape[0]):
+    its (16, 3, N, T) view; and the numerators of the five angles lined up against their
+    denominators (``values`` rows cos_neck..back_vertical) in ``sines`` (5, N, T), so that one
+    ``arctan2`` call gives every angle: |u x w| for the shoulder triangle's three corners,
+    |head x back| and |back_xz|."""
+    n_gaits, n_frames = frames.shape[:2]
+    for n in range(n_gaits):
         _jit_heading(frames, n, fx, fz)
     _jit_frame_values(frames.transpose((2, 3, 0, 1)), fx, fz, values, speed, accel, jerk)
+    for n in range(n_gaits):
+        for t in range(n_frames):
+            shoulders = values[1, n, t]
+            sines[0, n, t] = shoulders
+            sines[1, n, t] = shoulders
+            sines[2, n, t] = shoulders
+            sines[3, n, t] = values[4, n, t]
+            sines[4, n, t] = values[5, n, t]
 
 
 def _feature_stage_py(
@@ -886,22 +899,10 @@ class _Workspace:
         self.method = np.empty(n_gaits, dtype=np.int64)
         self.speed_inputs = np.zeros((2, n_gaits))
         self.fps_powers = np.empty(3)
-        # The operands of the two arctan2 calls (views into ``values`` and ``angles``): the
-        # shoulder triangle's three corners share |u x w|; head against the back
-        # atan2(|head x back|, -(head . back)); the trunk's tilt atan2(|back_xz|, back_y).
+        self.sines = np.empty((5, n_gaits, n_frames))
+        # The denominators of the five angles: u . w, -(w . e), u . e, -(head . back), back_y.
         rows = VALUE_ROWS
-        self.atan2_calls = (
-            (
-                self.values[rows["sin_shoulders"]],
-                self.values[rows["cos_neck"] : rows["cos_lshoulder"] + 1],
-                self.angles[:3],
-            ),
-            (
-                self.values[rows["sin_head_back"] : rows["back_horizontal"] + 1],
-                self.values[rows["cos_head_back"] : rows["back_vertical"] + 1],
-                self.angles[3:],
-            ),
-        )
+        self.cosines = self.values[rows["cos_neck"] : rows["back_vertical"] + 1]
 
 
 _workspaces = threading.local()
@@ -930,22 +931,23 @@ def gait_features(
     when some gait's rule is "speed", the (2, N) inputs of Alexander's relation for them
     (whose features 28-29 the caller still has to fill in), else None.
 
-    Two kernels, and numpy's ``arctan2`` between them: numpy's vectorised arctangent is several
-    times faster than libm's ``atan2`` one value at a time (and the angles stay numpy's).
+    Two kernels, and one numpy ``arctan2`` between them: numpy's vectorised arctangent is
+    several times faster than libm's ``atan2`` one value at a time (and the angles stay
+    numpy's). ``params`` must be read-only (``footstrikes.rule_parameters`` is).
     """
     _kernels()
     frames = _read_only(frames)
     n_gaits, n_frames = frames.shape[:2]
     space = _workspace(n_gaits, n_frames)
     _jit_frame_stage(
-        frames, space.fx, space.fz, space.values, space.speed, space.accel, space.jerk
-    )
-    for sine, cosine, angles in space.atan2_calls:
-        np.arctan2(sine, cosine, out=angles)
+        frames, space.fx, space.fz, space.values, space.speed, space.accel, space.jerk,
+        space.sines,
+    )  # fmt: skip
+    np.arctan2(space.sines, space.cosines, out=space.angles)
     out = np.empty((n_gaits, 29))
     space.fps_powers[:] = (fps**1, fps**2, fps**3)
     n_speed_rule = _jit_feature_stage(
-        frames, fps, space.fps_powers, _read_only(params), space.values, space.angles,
+        frames, fps, space.fps_powers, params, space.values, space.angles,
         space.speed, space.accel, space.jerk, space.fx, space.fz, out, space.method,
         space.speed_inputs,
     )  # fmt: skip
