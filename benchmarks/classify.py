@@ -305,7 +305,7 @@ def pair_figures(floor_runs: list[dict[str, Any]], classify_runs: list[dict[str,
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--requests", type=int, default=400, help="per endpoint per round")
+    parser.add_argument("--requests", type=int, default=1000, help="per endpoint per round")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--clients", type=int, default=4, help="concurrent closed-loop clients")
     parser.add_argument("--frames", type=int, default=300)
