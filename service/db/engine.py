@@ -12,6 +12,7 @@ repository).
 from __future__ import annotations
 
 import threading
+import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -24,13 +25,12 @@ __all__ = [
     "POOL_TIMEOUT_S",
     "SQLITE_BUSY_TIMEOUT_MS",
     "WRITE_LOCK_WAIT_S",
-    "WriteLockBusy",
     "WriteLockTimeout",
     "begin_write",
-    "begin_write_on",
     "make_engine",
     "make_sessionmaker",
     "session_scope",
+    "sqlite_write_lock",
 ]
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
@@ -47,12 +47,15 @@ class WriteLockTimeout(RuntimeError):
     """This process' SQLite write lock stayed taken for ``WRITE_LOCK_WAIT_S`` seconds."""
 
 
-class WriteLockBusy(RuntimeError):
-    """``begin_write_on(wait=False)``: this process' SQLite write lock is taken right now."""
-
 # Execution option read by the SQLite "begin" listener: "DEFERRED" (default) or "IMMEDIATE".
 _BEGIN_MODE = "demeanor_sqlite_begin"
-_BEGIN_MODES = ("DEFERRED", "IMMEDIATE", "IMMEDIATE_NOWAIT")
+_write_locks: weakref.WeakKeyDictionary[Engine, threading.Lock] = weakref.WeakKeyDictionary()
+
+
+def sqlite_write_lock(engine: Engine) -> threading.Lock:
+    """This process' write lock of a SQLite engine (``make_engine``): every writing unit of work
+    of the process holds it from its ``BEGIN IMMEDIATE`` to its commit or rollback."""
+    return _write_locks[engine]
 
 
 def _install_sqlite_hooks(engine: Engine) -> None:
@@ -60,6 +63,7 @@ def _install_sqlite_hooks(engine: Engine) -> None:
     # with sleeps of up to 100 ms and made 50 concurrent sign-ups take seconds. SQLite's own
     # lock still serialises writers of other processes.
     write_lock = threading.Lock()
+    _write_locks[engine] = write_lock
     holders: set[int] = set()
 
     def release(connection: Connection) -> None:
@@ -84,21 +88,16 @@ def _install_sqlite_hooks(engine: Engine) -> None:
     @event.listens_for(engine, "begin")
     def _on_begin(connection: Connection) -> None:
         mode = connection.get_execution_options().get(_BEGIN_MODE, "DEFERRED")
-        if mode not in _BEGIN_MODES:
-            raise ValueError(f"{_BEGIN_MODE}={mode!r}; allowed: {list(_BEGIN_MODES)}")
-        if mode == "IMMEDIATE_NOWAIT":
-            # For callers on the event loop, which must never wait for a lock that a unit of
-            # work in a worker thread holds across awaits (it would need the loop to finish).
-            if not write_lock.acquire(blocking=False):
-                raise WriteLockBusy("the SQLite write lock of this process is taken")
-        # Bounded wait: the server is saturated (or a unit of work is nested inside another
-        # in one thread, which would never get the lock); either way give up clearly.
-        elif mode == "IMMEDIATE" and not write_lock.acquire(timeout=WRITE_LOCK_WAIT_S):
-            raise WriteLockTimeout(
-                f"the SQLite write lock of this process stayed taken for "
-                f"{WRITE_LOCK_WAIT_S:g} s (the server is saturated); try again"
-            )
-        if mode != "DEFERRED":
+        if mode not in ("DEFERRED", "IMMEDIATE"):
+            raise ValueError(f"{_BEGIN_MODE}={mode!r}; allowed: 'DEFERRED' or 'IMMEDIATE'")
+        if mode == "IMMEDIATE":
+            # Bounded wait: the server is saturated (or a unit of work is nested inside another
+            # in one thread, which would never get the lock); either way give up clearly.
+            if not write_lock.acquire(timeout=WRITE_LOCK_WAIT_S):
+                raise WriteLockTimeout(
+                    f"the SQLite write lock of this process stayed taken for "
+                    f"{WRITE_LOCK_WAIT_S:g} s (the server is saturated); try again"
+                )
             holders.add(id(connection.connection.dbapi_connection))
             try:
                 connection.exec_driver_sql("BEGIN IMMEDIATE")
@@ -166,26 +165,6 @@ def begin_write(session: Session) -> None:
     if session.in_transaction():
         return
     session.connection(execution_options={_BEGIN_MODE: "IMMEDIATE"})
-
-
-def begin_write_on(connection: Connection, *, wait: bool) -> None:
-    """Begin a writing transaction on a bare ``connection`` (``begin_write`` for a Session).
-
-    On SQLite it takes this process' write lock and then ``BEGIN IMMEDIATE``; with
-    ``wait=False`` it takes the lock only if it is free, else raises ``WriteLockBusy`` and has
-    begun nothing (for code on the event loop, ``service.web.participant_lane``, which must not
-    block on a lock that a worker thread holds across awaits). Elsewhere it is a plain begin.
-    """
-    if connection.dialect.name != "sqlite":
-        connection.begin()
-        return
-    # Execution options stay on a Connection: set for this begin only, so that a later
-    # (autobegun) read on the same connection is a plain deferred one again.
-    connection.execution_options(**{_BEGIN_MODE: "IMMEDIATE" if wait else "IMMEDIATE_NOWAIT"})
-    try:
-        connection.begin()
-    finally:
-        connection.execution_options(**{_BEGIN_MODE: "DEFERRED"})
 
 
 @contextmanager

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import logging
 import re
+import sqlite3
 import threading
 from collections.abc import Awaitable, Callable
 from dataclasses import asdict
@@ -50,7 +51,7 @@ from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.db.base import utcnow
-from service.db.engine import WriteLockBusy, begin_write_on
+from service.db.engine import sqlite_write_lock
 from service.db.repositories import lane as lane_repo
 from service.errors import DemeanorError
 from service.studies import lane as lane_cases
@@ -97,6 +98,7 @@ class LaneDatabase:
         self.engine = engine
         self.database_url = str(engine.url)
         self.on_loop = engine.dialect.name == "sqlite"
+        self._write_lock = sqlite_write_lock(engine) if self.on_loop else None
         self._idle: list[Connection] = []
         self._idle_lock = threading.Lock()
         self._limiter: anyio.CapacityLimiter | None = None
@@ -113,35 +115,42 @@ class LaneDatabase:
         return await anyio.to_thread.run_sync(self._unit, work, write, limiter=self._limiter)
 
     def _unit(self, work: Callable[[Connection], T | None], write: bool) -> T | None:
+        # The transaction is the driver's own (BEGIN, COMMIT or ROLLBACK on the DBAPI
+        # connection): SQLAlchemy's begin and commit, with their events, cost a tenth of an
+        # answer. On SQLite the process' write lock is taken here, as the engine's begin hook
+        # takes it for the reference path, so the two paths' writers still exclude each other.
         try:
             connection = self._take()
         except Exception:  # the database is unreachable: the reference path says so
             _log.debug("participant lane: no connection", exc_info=True)
             return None
-        try:
-            if write:
-                begin_write_on(connection, wait=False)
-            else:
-                connection.begin()
-        except WriteLockBusy:
-            self._give(connection)  # nothing began; the reference path waits in a thread
-            return None
-        except Exception:
-            self._discard(connection)
+        raw: Any = connection.connection.dbapi_connection
+        lock = self._write_lock if write and self.on_loop else None
+        if lock is not None and not lock.acquire(blocking=False):
+            self._give(connection)  # taken: the reference path waits for it in a thread
             return None
         try:
+            if self.on_loop and write:
+                try:
+                    raw.execute("BEGIN IMMEDIATE")  # another process' writer: SQLITE_BUSY
+                except sqlite3.OperationalError:
+                    self._give(connection)
+                    return None
             result = work(connection)
             if result is None:
-                connection.rollback()
+                raw.rollback()
             else:
-                connection.commit()
+                raw.commit()
         except DemeanorError:
-            connection.rollback()  # an expected error: the reference path answers it
+            raw.rollback()  # an expected error: the reference path answers it
             result = None
         except Exception:
             _log.debug("participant lane: request handed on after an error", exc_info=True)
             self._discard(connection)
             return None
+        finally:
+            if lock is not None:
+                lock.release()
         self._give(connection)
         return result
 
