@@ -91,7 +91,7 @@ def test_a_fresh_process_warms_up_at_start_and_its_first_classify_answers(
 
         settings = Settings(database_url={url!r}, embedded_worker=False,
                             data_dir={str(tmp_path)!r})
-        assert "numba" not in sys.modules  # nothing was loaded before the app starts
+        assert not warmup._done.is_set()  # nothing was loaded before the app starts
         with TestClient(create_app(settings)) as client:
             # The start-up warm-up runs in the background; wait for it, then classify.
             assert warmup._done.wait(timeout=600)

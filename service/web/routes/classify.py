@@ -46,6 +46,7 @@ from service.web.schemas.classify import (
 
 __all__ = ["UPLOAD_SUFFIXES", "benchmark_router", "model_cache", "router"]
 
+
 @asynccontextmanager
 async def _warm_up_kernels(app: Any) -> AsyncIterator[None]:
     """At app start, load the numba kernels of /classify in a background thread, so that the
