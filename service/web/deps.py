@@ -20,6 +20,7 @@ from service.config import Settings
 from service.db.engine import POOL_TIMEOUT_S, WriteLockTimeout, begin_write
 
 __all__ = [
+    "LANE_CONNECTIONS",
     "MAX_CONCURRENT_SESSIONS",
     "RETRY_AFTER_S",
     "DbSession",
@@ -105,10 +106,16 @@ MAX_CONCURRENT_SESSIONS = 16
 _POOL_EXTRA = 4
 
 
+# The participant lane's own connections (service.web.participant_lane), held apart from the
+# routes' share of the pool: one on SQLite, one per lane thread on PostgreSQL.
+LANE_CONNECTIONS = 8
+
+
 def engine_pool_options() -> dict[str, Any]:
-    """``create_engine`` pool options sized to the session cap: a capped request never waits."""
+    """``create_engine`` pool options sized to the session cap and the participant lane: a
+    capped request never waits for a connection."""
     return {
-        "pool_size": MAX_CONCURRENT_SESSIONS,
+        "pool_size": MAX_CONCURRENT_SESSIONS + LANE_CONNECTIONS,
         "max_overflow": _POOL_EXTRA,
         "pool_timeout": POOL_TIMEOUT_S,
     }

@@ -57,6 +57,7 @@ from service.errors import DemeanorError
 from service.studies import lane as lane_cases
 from service.studies import sessions, stimuli
 from service.studies.tokens import hash_token
+from service.web.deps import LANE_CONNECTIONS
 from service.web.routes.stimuli import MAX_STIMULUS_ID, bundle_response, stimulus_response
 from service.web.schemas.participant import AnswerAck, AnswerBody, SessionCreate, SessionOut
 from service.web.schemas.text import MAX_SLUG_LENGTH
@@ -73,8 +74,8 @@ _STIMULUS_PATH = re.compile(r"/api/v1/stimuli/([0-9]{1,10})\.json")
 _BUNDLE_PATH = re.compile(r"/api/v1/sessions/([^/]+)/stimuli\.json")
 _MAX_ID = 2**31 - 1
 # How many of a process' lane units of work run at once on PostgreSQL (see LaneDatabase), each
-# on a connection of the lane's own: few, beside the routes' pool, well within max_connections.
-LANE_THREADS = 8
+# on a connection of the lane's own, which the engine's pool holds beside the routes' share.
+LANE_THREADS = LANE_CONNECTIONS
 # PostgreSQL: how long a lane unit of work (in its thread) may wait for a row lock before the
 # request goes to the reference path instead.
 _PG_LOCK_TIMEOUT = "2s"
