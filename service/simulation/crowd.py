@@ -21,6 +21,7 @@ counted by request kind and status.
 from __future__ import annotations
 
 import asyncio
+import gc
 import gzip
 import hashlib
 import ipaddress
@@ -437,4 +438,14 @@ def _ssl_context() -> ssl.SSLContext:
 
 async def run_crowd(config: CrowdConfig, *, scale: FeatureScale | None = None) -> CrowdReport:
     """Run the crowd of ``config`` to the end and report; never raises for server errors."""
-    return await _Crowd(config, scale or reference_scale()).run()
+    crowd = _Crowd(config, scale or reference_scale())
+    # Every bundle parsed makes some hundred thousand objects, and each full collection then
+    # walked everything the process holds (numpy, numba, the report): measured stalls of the
+    # crowd's event loop of up to 1.4 s, counted as the server's latency. What exists now is
+    # moved out of the collector's sight for the run; new garbage is still collected.
+    gc.collect()
+    gc.freeze()
+    try:
+        return await crowd.run()
+    finally:
+        gc.unfreeze()

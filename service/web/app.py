@@ -6,6 +6,7 @@ the engine and session factory and puts them, with the settings, on ``app.state`
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 from collections.abc import AsyncIterator
@@ -47,6 +48,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         jobs = start_jobs(app.state, settings)  # the job system, and its embedded worker
         warming = _Warming(app.state.sessionmaker) if settings.warm_stimuli else None
         app.state.stimulus_warming = warming
+        # What start-up built (modules, metadata, compiled statements) lives as long as the
+        # process: kept out of the collector's full passes, which walked all of it on every
+        # one and stalled the event loop for 100-200 ms under load.
+        gc.collect()
+        gc.freeze()
         try:
             yield
         finally:
