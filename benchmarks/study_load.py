@@ -9,11 +9,14 @@ sign-up, one download of the session's clips (one bundle, gzip), one answer per 
 trials) and one completion: 10 or 16 requests (psiTurk's participant in ANCHORS.md is 13).
 
 Reported per run: participants (completed sessions) and answers per second, p50/p99 latency per
-request type (session = allocation, stimulus = the bundle, answer, complete), answers sent, acknowledged and
-stored (counted in the database afterwards; stored must equal acknowledged), failures by status,
-and the answer rows already in the database before the run (runs share one database per backend,
-so later runs show whether speed stays flat as the tables grow). Compared with ANCHORS.md's
-psiTurk 3.3.1 figures at the same concurrency.
+request type (session = allocation, stimulus = the bundle, answer, complete), answers sent,
+acknowledged and stored (counted in the database afterwards; stored must equal acknowledged),
+failures by status, and the answer rows already in the database before the run (runs share one
+database per backend, so later runs show whether speed stays flat as the tables grow).
+Compared with ANCHORS.md's psiTurk 3.3.1 figures at the same concurrency.
+
+Before the measured runs, an unmeasured crowd of ``--warm-up`` participants (200) per backend
+takes the servers' and the crowd's start-up work (cache builds, kernels loading, features).
 
 Bounded: each run stops starting participants after ``--max-seconds``; servers are stopped by
 their PIDs and the PostgreSQL database is dropped at the end, also after an error.
@@ -92,6 +95,18 @@ def count_answers(url: str, run_id: str | None = None) -> tuple[int, int]:
             return int(answers), int(trials)
     finally:
         engine.dispose()
+
+
+def warm_up(servers: list[LocalServer], participants: int, seed: int) -> None:
+    """A crowd that is not measured: the servers' start-up work (the stimulus cache's build,
+    the classifier's kernels loading in the background, the first queries' plans) and the
+    crowd's own (each clip's features) happen here, not in the first measured run."""
+    config = CrowdConfig(urls=tuple(s.url for s in servers), study="demo",
+                         participants=participants, concurrency=8, seed=seed + 10_000)
+    started = time.perf_counter()
+    report = asyncio.run(run_crowd(config))
+    print(f"warm-up: {report.sessions_completed} participants in "
+          f"{time.perf_counter() - started:.1f} s (not counted)")
 
 
 def run_one(backend: str, url: str, servers: list[LocalServer], participants: int,
@@ -174,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--concurrency", type=_ints, default=[32, 128])
     parser.add_argument("--databases", default="sqlite,postgres")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--warm-up", type=int, default=200, metavar="N",
+                        help="participants of an unmeasured crowd per backend first (0: none)")
     parser.add_argument("--max-seconds", type=float, default=300.0,
                         help="per run: stop starting participants after this long")
     args = parser.parse_args(argv)
@@ -201,6 +218,8 @@ def main(argv: list[str] | None = None) -> int:
                 # The first migrates and seeds the demo study; the second finds it there.
                 servers = [stack.enter_context(LocalServer(url, folder / "a", **quiet))]
                 servers.append(stack.enter_context(LocalServer(url, folder / "b", **quiet)))
+            if args.warm_up:
+                warm_up(servers, args.warm_up, args.seed)
             for participants in args.participants:
                 for concurrency in args.concurrency:
                     row = run_one(backend, url, servers, participants, concurrency,
