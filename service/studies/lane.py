@@ -21,10 +21,11 @@ from __future__ import annotations
 from datetime import datetime, timedelta
 from typing import Any
 
+import orjson
 from sqlalchemy.engine import Connection
 
 from service.core.study.assignment import allocate
-from service.core.study.design import items_from_json, validate_ratings
+from service.core.study.design import Item, items_from_json, validate_ratings
 from service.db.models.study import ParticipantStatus, Study, StudyStatus, Trial
 from service.db.repositories import lane as lane_repo
 from service.db.repositories.assignment import dataset_states_from, seeded_rng
@@ -114,7 +115,7 @@ def try_store_new_answer(
     ):
         return None
     try:
-        ratings = validate_ratings(items_from_json(context.items), answer_in.ratings)
+        ratings = validate_ratings(_items(context.items), answer_in.ratings)
     except ValueError:
         return None
     values = sessions.answer_values(
@@ -131,6 +132,23 @@ def try_store_new_answer(
         answered=context.answered + 1,
         total=context.total,
     )
+
+
+_ITEMS_CACHE_MAX = 256
+_items_cache: dict[str, tuple[Item, ...]] = {}
+
+
+def _items(stored: str | list[dict[str, Any]]) -> tuple[Item, ...]:
+    """A study's items from their stored JSON; SQLite's text is parsed once per distinct text
+    (every answer needs them), PostgreSQL's driver hands them over parsed."""
+    if not isinstance(stored, str):
+        return items_from_json(stored)
+    found = _items_cache.get(stored)
+    if found is None:
+        if len(_items_cache) >= _ITEMS_CACHE_MAX:
+            _items_cache.clear()
+        found = _items_cache[stored] = items_from_json(orjson.loads(stored))
+    return found
 
 
 def try_complete(

@@ -124,17 +124,21 @@ class Completion:
 
 @dataclass(frozen=True)
 class SessionView:
-    """What a front end needs to run (or resume) a session."""
+    """What a front end needs to run (or resume) a session.
 
-    token: str | None
-    resumed: bool
+    The fields are in the order of the API's ``SessionOut``, so the dataclass serialised as it
+    is (the participant lane does, with orjson) gives the same JSON as the route.
+    """
+
     status: str
+    resumed: bool
     study: dict[str, Any]
     dataset: str
     trials: list[TrialView]
     next_trial_index: int | None
     completion: Completion | None = None
     demographics: dict[str, Any] | None = None
+    token: str | None = None
 
 
 @dataclass(frozen=True)

@@ -38,7 +38,6 @@ import re
 import sqlite3
 import threading
 from collections.abc import Awaitable, Callable
-from dataclasses import asdict
 from typing import Any, TypeVar
 
 import anyio
@@ -58,8 +57,9 @@ from service.studies import lane as lane_cases
 from service.studies import sessions, stimuli
 from service.studies.tokens import hash_token
 from service.web.deps import LANE_CONNECTIONS
+from service.web.routes.participant_api import answer_ack
 from service.web.routes.stimuli import MAX_STIMULUS_ID, bundle_response, stimulus_response
-from service.web.schemas.participant import AnswerAck, AnswerBody, SessionCreate, SessionOut
+from service.web.schemas.participant import AnswerBody, SessionCreate
 from service.web.schemas.text import MAX_SLUG_LENGTH
 
 __all__ = ["LaneDatabase", "ParticipantLane"]
@@ -255,10 +255,9 @@ class ParticipantLane:
         )
         if view is None:
             return None
-        # Read from the dataclasses' attributes: no deep copy through asdict.
-        return _JSONResponse(
-            201, SessionOut.model_validate(view, from_attributes=True).model_dump_json()
-        )
+        # The view's fields are in SessionOut's order: the same bytes as the route's JSON
+        # (tested), without building the model.
+        return _JSONResponse(201, _json_bytes(view))
 
     async def _answer(
         self, scope: Scope, database: LaneDatabase, found: re.Match[str], body: bytes
@@ -280,14 +279,7 @@ class ParticipantLane:
         )
         if outcome is None:
             return None
-        ack = AnswerAck(
-            trial_id=outcome.trial_id,
-            duplicate=False,
-            received_at=outcome.received_at,
-            answered=outcome.answered,
-            total=outcome.total,
-        )
-        return _JSONResponse(201, ack.model_dump_json())
+        return _JSONResponse(201, _json_bytes(answer_ack(outcome)))
 
     async def _complete(self, database: LaneDatabase, token: str) -> _Response | None:
         completion = await database.run(
@@ -295,7 +287,7 @@ class ParticipantLane:
         )
         if completion is None:
             return None
-        return _JSONResponse(200, orjson.dumps(asdict(completion)))
+        return _JSONResponse(200, _json_bytes(completion))
 
     async def _stimulus(
         self, scope: Scope, database: LaneDatabase, stimulus_id: int
@@ -400,6 +392,11 @@ def _parse(model: type[M], body: bytes) -> M | None:
         return model.model_validate_json(body)
     except ValidationError:
         return None  # the reference route answers 422 with its own message
+
+
+def _json_bytes(content: Any) -> bytes:
+    # Dataclasses as they are; aware UTC datetimes end in "Z", as pydantic writes them.
+    return orjson.dumps(content, option=orjson.OPT_UTC_Z)
 
 
 def _lane_database(scope: Scope) -> LaneDatabase | None:

@@ -328,3 +328,29 @@ def test_a_starting_server_builds_the_clips_of_open_studies_in_the_background(
     with TestClient(create_app(settings)) as client:
         warming = client.app.state.stimulus_warming  # type: ignore[attr-defined]
         assert warming.done.wait(120)
+
+
+def test_the_lanes_json_is_byte_for_byte_the_response_models(
+    lane: TestClient, slug: str
+) -> None:
+    """The lane serialises the session view and the acknowledgement itself (orjson); the
+    routes go through SessionOut and AnswerAck. Field order and formats must not drift."""
+    import orjson
+
+    from service.db.engine import session_scope as scope
+    from service.studies.sessions import AnswerOutcome, SignUp, start_session
+    from service.web.routes.participant_api import answer_ack
+    from service.web.schemas.participant import AnswerAck, SessionOut
+
+    with scope(lane.app.state.sessionmaker) as db:  # type: ignore[attr-defined]
+        view = start_session(db, slug, SignUp(platform="prolific", worker_id="BYTES"))
+    lane_bytes = orjson.dumps(view, option=orjson.OPT_UTC_Z)
+    assert lane_bytes == SessionOut.model_validate(view, from_attributes=True).model_dump_json(
+    ).encode()
+    for moment in (datetime(2026, 12, 12, 15, 54, 43, 247630, tzinfo=UTC),
+                   datetime(2026, 12, 12, 15, 54, 43, tzinfo=UTC)):
+        outcome = AnswerOutcome(created=True, trial_id=7, received_at=moment, answered=1,
+                                total=4)
+        ack = answer_ack(outcome)
+        assert orjson.dumps(ack, option=orjson.OPT_UTC_Z) == AnswerAck(
+            **ack).model_dump_json().encode()

@@ -209,7 +209,8 @@ class AnswerContext:
     participant_id: int
     participant_status: str
     study_status: str
-    items: list[dict[str, Any]]
+    # As stored: JSON text on SQLite (parsed, and cached, by the caller), parsed on PostgreSQL.
+    items: str | list[dict[str, Any]]
     trial_id: int | None
     trial_kind: str | None
     attention_expected: dict[str, Any] | None
@@ -231,7 +232,7 @@ def answer_context(
         participant_id=int(row[0]),
         participant_status=str(row[1]),
         study_status=str(row[2]),
-        items=_json(connection, row[3]),
+        items=row[3],
         trial_id=None if row[4] is None else int(row[4]),
         trial_kind=row[5],
         attention_expected=_json(connection, row[6]),

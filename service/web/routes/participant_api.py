@@ -101,8 +101,15 @@ def post_response(
     )
     if not outcome.created:
         response.status_code = status.HTTP_200_OK
+    return answer_ack(outcome)
+
+
+def answer_ack(outcome: sessions.AnswerOutcome) -> dict[str, Any]:
+    """The acknowledgement of a stored answer: ``AnswerAck``'s fields, in its order (the
+    participant lane serialises this dict itself)."""
     return {
         "trial_id": outcome.trial_id,
+        "stored": True,
         "duplicate": not outcome.created,
         "received_at": outcome.received_at,
         "answered": outcome.answered,
