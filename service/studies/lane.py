@@ -26,7 +26,7 @@ from sqlalchemy.engine import Connection
 
 from service.core.study.assignment import allocate
 from service.core.study.design import Item, items_from_json, validate_ratings
-from service.db.models.study import ParticipantStatus, Study, StudyStatus, Trial
+from service.db.models.study import ParticipantStatus, StudyStatus
 from service.db.repositories import lane as lane_repo
 from service.db.repositories.assignment import dataset_states_from, seeded_rng
 from service.studies import sessions
@@ -63,7 +63,7 @@ def try_sign_up(
         return None  # the reference answers the conflict
     token = new_token()
     planned = sessions.planned_trials(allocation, checks)
-    participant_id, trial_ids = lane_repo.add_participant(
+    trial_ids = lane_repo.add_participant(
         connection,
         sessions.participant_values(study.id, allocation.dataset_id, sign_up, worker_id),
         hash_token(token),
@@ -72,29 +72,12 @@ def try_sign_up(
     )
     lane_repo.raise_counts(connection, list(allocation.stimulus_ids), +1)
     trials = [
-        (Trial(id=trial_id, participant_id=participant_id, position=position, **row), None)
+        sessions.NewTrial(trial_id, position, row["kind"], row["stimulus_id"],
+                          row.get("attention_instruction"))
         for position, (trial_id, row) in enumerate(zip(trial_ids, planned, strict=True))
     ]
     dataset_name = next(name for id_, name, _ in datasets if id_ == allocation.dataset_id)
-    return sessions.session_view(
-        _study(study),
-        sessions.new_participant(participant_id, study.id, allocation.dataset_id, sign_up,
-                                 worker_id, now),
-        dataset_name,
-        trials,
-        token=token,
-        resumed=False,
-    )
-
-
-def _study(row: lane_repo.StudyRow) -> Study:
-    # A detached object for the shared view; never added to a session.
-    return Study(
-        id=row.id, slug=row.slug, title=row.title, description=row.description,
-        status=row.status, consent_text=row.consent_text,
-        instructions_text=row.instructions_text, items=row.items,
-        attention_checks=row.attention_checks, abandon_after_s=row.abandon_after_s,
-    )
+    return sessions.new_session_view(study, dataset_name, trials, token=token)
 
 
 def try_store_new_answer(

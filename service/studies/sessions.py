@@ -22,7 +22,7 @@ import secrets
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Any
+from typing import Any, NamedTuple, Protocol
 from urllib.parse import urlencode
 
 from sqlalchemy import select
@@ -56,8 +56,10 @@ __all__ = [
     "AnswerIn",
     "AnswerOutcome",
     "Completion",
+    "NewTrial",
     "SessionView",
     "SignUp",
+    "StudyTexts",
     "TrialView",
     "answer_values",
     "check_sign_up",
@@ -66,6 +68,7 @@ __all__ = [
     "get_session",
     "is_mturk_preview",
     "new_participant",
+    "new_session_view",
     "participant_values",
     "planned_trials",
     "public_study",
@@ -164,7 +167,36 @@ def stimulus_url(stimulus_id: int) -> str:
     return f"/api/v1/stimuli/{stimulus_id}.json"
 
 
-def _study_texts(study: Study) -> dict[str, Any]:
+class StudyTexts(Protocol):
+    """What a session view shows of a study (a ``Study`` row, or the lane's ``StudyRow``)."""
+
+    @property
+    def slug(self) -> str: ...
+    @property
+    def title(self) -> str: ...
+    @property
+    def description(self) -> str: ...
+    @property
+    def status(self) -> str: ...
+    @property
+    def consent_text(self) -> str: ...
+    @property
+    def instructions_text(self) -> str: ...
+    @property
+    def items(self) -> list[dict[str, Any]]: ...
+
+
+class NewTrial(NamedTuple):
+    """A trial just written, as a new session's view needs it."""
+
+    id: int
+    position: int
+    kind: str
+    stimulus_id: int
+    attention_instruction: str | None
+
+
+def _study_texts(study: StudyTexts) -> dict[str, Any]:
     return {
         "slug": study.slug,
         "title": study.title,
@@ -256,6 +288,39 @@ def session_view(
         next_trial_index=next_index,
         completion=_completion(study, participant) if completed else None,
         demographics=participant.demographics,
+    )
+
+
+def new_session_view(
+    study: StudyTexts, dataset_name: str, trials: Sequence[NewTrial], *, token: str
+) -> SessionView:
+    """The view of a session just allocated: in progress, nothing answered yet.
+
+    The same as :func:`session_view` of the new rows (tested), without them: the participant
+    lane builds it from the values it wrote.
+    """
+    items = list(study.items)
+    return SessionView(
+        token=token,
+        resumed=False,
+        status=ParticipantStatus.IN_PROGRESS.value,
+        study=_study_texts(study),
+        dataset=dataset_name,
+        trials=[
+            TrialView(
+                id=trial.id,
+                position=trial.position,
+                kind=trial.kind,
+                stimulus_id=trial.stimulus_id,
+                stimulus_url=stimulus_url(trial.stimulus_id),
+                items=items,
+                instruction=trial.attention_instruction,
+                answered=False,
+                answer=None,
+            )
+            for trial in trials
+        ],
+        next_trial_index=0 if trials else None,
     )
 
 
@@ -390,9 +455,12 @@ def start_session(
     assignment_repo.adjust_counts(session, allocation.stimulus_ids, +1)
     # Built from what was just written: a new session has its trials and no answers yet.
     dataset_name = next(name for id_, name, _ in datasets if id_ == allocation.dataset_id)
-    return session_view(
-        study, participant, dataset_name, [(t, None) for t in trials], token=token,
-        resumed=False,
+    return new_session_view(
+        study,
+        dataset_name,
+        [NewTrial(t.id, t.position, t.kind, t.stimulus_id, t.attention_instruction)
+         for t in trials],
+        token=token,
     )
 
 

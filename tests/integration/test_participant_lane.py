@@ -354,3 +354,22 @@ def test_the_lanes_json_is_byte_for_byte_the_response_models(
         ack = answer_ack(outcome)
         assert orjson.dumps(ack, option=orjson.OPT_UTC_Z) == AnswerAck(
             **ack).model_dump_json().encode()
+
+
+def test_a_new_sessions_view_is_what_reading_it_back_gives(lane: TestClient, slug: str) -> None:
+    """Sign-up (either path) builds the view from the values it wrote (new_session_view); a
+    resume reads the rows back (session_view). Both must describe the same session."""
+    from dataclasses import replace
+
+    from service.db.engine import session_scope as scope
+    from service.studies.sessions import SignUp, get_session, start_session
+
+    with scope(lane.app.state.sessionmaker) as db:  # type: ignore[attr-defined]
+        new = start_session(db, slug, SignUp(platform="prolific", worker_id="VIEW"))
+    with scope(lane.app.state.sessionmaker, write=False) as db:  # type: ignore[attr-defined]
+        read_back = get_session(db, new.token or "")
+    assert replace(new, token=None, resumed=True) == read_back
+    through_lane = _sign_up(lane, slug, "VIEW2").json()
+    again = lane.get(f"/api/v1/sessions/{through_lane['token']}").json()
+    assert {k: v for k, v in through_lane.items() if k not in ("token", "resumed")} == {
+        k: v for k, v in again.items() if k not in ("token", "resumed")}

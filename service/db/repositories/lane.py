@@ -323,8 +323,10 @@ def dataset_rows(connection: Connection, study_id: int) -> list[tuple[int, str, 
 
 def stimulus_counts(connection: Connection, study_id: int) -> list[tuple[int, int, int]]:
     """``(dataset_id, stimulus_id, n_allocated)`` of every gait of the study."""
-    rows = _execute(connection, _COUNTS, {"study_id": study_id}).fetchall()
-    return [(int(d), int(s), int(n)) for d, s, n in rows]
+    # Integer columns come back as ints from both drivers: the rows as they are.
+    rows: list[tuple[int, int, int]] = _execute(connection, _COUNTS,
+                                                {"study_id": study_id}).fetchall()
+    return rows
 
 
 def add_participant(
@@ -333,10 +335,10 @@ def add_participant(
     token_hash: str,
     trials: list[dict[str, Any]],
     now: datetime,
-) -> tuple[int, list[int]]:
+) -> list[int]:
     """Insert a participant (``participant``: its columns), its token and its ``trials`` (in
     position order, each with kind and stimulus_id, attention checks with their instruction and
-    expected answer); returns the participant's id and the trial ids in order."""
+    expected answer); returns the trial ids in order."""
     stamp = _bind_datetime(connection, now)
     participant_id = int(_execute(
         connection, _INSERT_PARTICIPANT, {**participant, "now": stamp}
@@ -354,7 +356,7 @@ def add_participant(
         if rows:
             _cursor(connection).executemany(_sql(connection, text), rows)
     ids = _execute(connection, _TRIAL_IDS, {"participant_id": participant_id}).fetchall()
-    return participant_id, [int(i) for (i,) in ids]
+    return [int(i) for (i,) in ids]
 
 
 def raise_counts(connection: Connection, stimulus_ids: list[int], delta: int) -> None:
