@@ -3,8 +3,8 @@
 Sets up a temporary SQLite database (migrated) holding a trained model: the five- and
 three-level classifiers fitted on 60 synthetic walks (engineer B's walker) labelled by the
 quintiles of a latent dominance of their walker parameters, stored and activated as a model
-version exactly as ``demeanor train`` stores one. Starts the real server (``uvicorn --factory
-service.web.app:create_app`` in a subprocess on 127.0.0.1, one worker, no embedded job worker),
+version exactly as ``demeanor train`` stores one. Starts the real server (``demeanor serve
+--no-demo`` in a subprocess on 127.0.0.1, one worker, no embedded job worker),
 then drives two endpoints with each of two bodies of the same 300-frame gait at 30 fps: JSON
 (``application/json``) and binary (``application/x-npy``: the ``.npy`` bytes of the array,
 float32 by default, ``--npy-dtype float64`` for the full doubles; ``fps`` in the query):
@@ -147,10 +147,11 @@ def start_server(url: str, data_dir: Path, port: int) -> subprocess.Popen[bytes]
         # The echo-size floor is mounted only on request (off on a production server).
         "DEMEANOR_BENCHMARK_ROUTES": "true",
     }
+    # `demeanor serve` itself (one worker): the server a deployment runs, with its HTTP protocol
+    # (each response in one write), on a database that already holds the trained model.
     command = [
-        sys.executable, "-m", "uvicorn", "--factory", "service.web.app:create_app",
-        "--host", "127.0.0.1", "--port", str(port), "--workers", "1",
-        "--log-level", "warning", "--no-access-log",
+        sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(port),
+        "--no-demo", "--no-access-log",
     ]  # fmt: skip
     process = subprocess.Popen(command, cwd=REPO_ROOT, env=env)
     deadline = time.monotonic() + 60
