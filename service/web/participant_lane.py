@@ -313,7 +313,6 @@ class ParticipantLane:
             body, _text(headers.get(b"if-none-match")), _text(headers.get(b"accept-encoding"))
         )
 
-
     async def _bundle(self, scope: Scope, database: LaneDatabase, token: str) -> _Response | None:
         if len(token) not in sessions.TOKEN_LENGTHS:
             return None
