@@ -138,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--port is {args.port}; expected 1..65535")
     import uvicorn
 
+    from service.web.access_log import log_config as access_log_config
     from service.web.http_protocol import CoalescingHttpToolsProtocol
 
     settings = get_settings()
@@ -157,6 +158,8 @@ def run(args: argparse.Namespace) -> int:
         forwarded_allow_ips=args.forwarded_allow_ips,
         log_level="info",
         access_log=not getattr(args, "no_access_log", False),
+        # Session tokens and platform worker ids never reach the access log (service.web).
+        log_config=access_log_config(),
         # Keep-alive outlasts a participant's wait between requests under load (default 5 s):
         # a connection closed just as the client reuses it is a failed request.
         timeout_keep_alive=30,
