@@ -56,6 +56,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             yield
         finally:
+            gc.unfreeze()  # a process that builds several apps (the tests) gets them back
             if warming is not None:
                 warming.stop()
             jobs.stop()
