@@ -264,19 +264,7 @@ def session_view(
     for index, (trial, answer) in enumerate(rows):
         if answer is None and next_index is None:
             next_index = index
-        trials.append(
-            TrialView(
-                id=trial.id,
-                position=trial.position,
-                kind=trial.kind,
-                stimulus_id=trial.stimulus_id,
-                stimulus_url=stimulus_url(trial.stimulus_id),
-                items=items,
-                instruction=trial.attention_instruction,
-                answered=answer is not None,
-                answer=None if answer is None else dict(answer.ratings),
-            )
-        )
+        trials.append(_trial_view(trial, items, None if answer is None else answer.ratings))
     completed = participant.status == ParticipantStatus.COMPLETED.value
     return SessionView(
         token=token,
@@ -306,21 +294,25 @@ def new_session_view(
         status=ParticipantStatus.IN_PROGRESS.value,
         study=_study_texts(study),
         dataset=dataset_name,
-        trials=[
-            TrialView(
-                id=trial.id,
-                position=trial.position,
-                kind=trial.kind,
-                stimulus_id=trial.stimulus_id,
-                stimulus_url=stimulus_url(trial.stimulus_id),
-                items=items,
-                instruction=trial.attention_instruction,
-                answered=False,
-                answer=None,
-            )
-            for trial in trials
-        ],
+        trials=[_trial_view(trial, items, None) for trial in trials],
         next_trial_index=0 if trials else None,
+    )
+
+
+def _trial_view(
+    trial: Trial | NewTrial, items: list[dict[str, Any]], ratings: dict[str, Any] | None
+) -> TrialView:
+    """One trial as a front end sees it; ``ratings`` is its stored answer, None if unanswered."""
+    return TrialView(
+        id=trial.id,
+        position=trial.position,
+        kind=trial.kind,
+        stimulus_id=trial.stimulus_id,
+        stimulus_url=stimulus_url(trial.stimulus_id),
+        items=items,
+        instruction=trial.attention_instruction,
+        answered=ratings is not None,
+        answer=None if ratings is None else dict(ratings),
     )
 
 
