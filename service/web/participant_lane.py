@@ -204,21 +204,22 @@ class ParticipantLane:
             await self.app(scope, receive, send)
             return
         name, found = route
+        headers = _headers(scope)
         body: bytes | None = b""
         try:
             if name == "stimulus":
-                response = await self._stimulus(scope, database, int(found.group(1)))
+                response = await self._stimulus(headers, database, int(found.group(1)))
             elif name == "bundle":
-                response = await self._bundle(scope, database, found.group(1))
+                response = await self._bundle(headers, database, found.group(1))
             elif name == "complete":  # its route reads no body either
                 response = await self._complete(database, found.group(1))
             else:
-                body = await self._small_json_body(scope, receive)
+                body = await self._small_json_body(headers, receive)
                 if body is None:  # no declared length, too large, not JSON: the routes decide
                     database.handed_on[name] += 1
                     await self.app(scope, receive, send)
                     return
-                response = await _HANDLERS[name](self, scope, database, found, body)
+                response = await _HANDLERS[name](self, headers, database, found, body)
         except Exception:  # a bug, not a request's fault: the reference path still answers
             _log.exception("participant lane failed on %s; handed on", scope["path"])
             response = None
@@ -229,8 +230,9 @@ class ParticipantLane:
         database.served[name] += 1
         await response(scope, receive, send)
 
-    async def _small_json_body(self, scope: Scope, receive: Receive) -> bytes | None:
-        headers = _headers(scope)
+    async def _small_json_body(
+        self, headers: dict[bytes, bytes], receive: Receive
+    ) -> bytes | None:
         declared = headers.get(b"content-length", b"")
         content_type = headers.get(b"content-type", b"")
         if (
@@ -242,13 +244,14 @@ class ParticipantLane:
         return await _read_body(receive)
 
     async def _sign_up(
-        self, scope: Scope, database: LaneDatabase, found: re.Match[str], body: bytes
+        self, headers: dict[bytes, bytes], database: LaneDatabase, found: re.Match[str],
+        body: bytes,
     ) -> _Response | None:
         slug = found.group(1)
         sign_up = _parse(SessionCreate, body)
         if sign_up is None or len(slug) > MAX_SLUG_LENGTH:
             return None
-        user_agent = _text(_headers(scope).get(b"user-agent"))
+        user_agent = _text(headers.get(b"user-agent"))
         request = sessions.SignUp(**sign_up.model_dump(), user_agent=user_agent)
         view = await database.run(
             lambda c: lane_cases.try_sign_up(c, slug, request, utcnow()), write=True
@@ -260,7 +263,8 @@ class ParticipantLane:
         return _JSONResponse(201, _json_bytes(view))
 
     async def _answer(
-        self, scope: Scope, database: LaneDatabase, found: re.Match[str], body: bytes
+        self, headers: dict[bytes, bytes], database: LaneDatabase, found: re.Match[str],
+        body: bytes,
     ) -> _Response | None:
         token, trial_id = found.group(1), int(found.group(2))
         parsed = _parse(AnswerBody, body)
@@ -290,7 +294,7 @@ class ParticipantLane:
         return _JSONResponse(200, _json_bytes(completion))
 
     async def _stimulus(
-        self, scope: Scope, database: LaneDatabase, stimulus_id: int
+        self, headers: dict[bytes, bytes], database: LaneDatabase, stimulus_id: int
     ) -> _Response | None:
         if not 1 <= stimulus_id <= MAX_STIMULUS_ID:
             return None
@@ -308,12 +312,13 @@ class ParticipantLane:
         body = stimuli.stimulus_cache.get(key)
         if body is None:
             return None  # the reference route builds it and fills the cache
-        headers = _headers(scope)
         return stimulus_response(
             body, _text(headers.get(b"if-none-match")), _text(headers.get(b"accept-encoding"))
         )
 
-    async def _bundle(self, scope: Scope, database: LaneDatabase, token: str) -> _Response | None:
+    async def _bundle(
+        self, headers: dict[bytes, bytes], database: LaneDatabase, token: str
+    ) -> _Response | None:
         if len(token) not in sessions.TOKEN_LENGTHS:
             return None
         found = await database.run(
@@ -333,7 +338,7 @@ class ParticipantLane:
             if body is None:
                 return None  # the reference route builds the missing clip and fills the cache
             bodies.append(body)
-        return bundle_response(bodies, _text(_headers(scope).get(b"accept-encoding")))
+        return bundle_response(bodies, _text(headers.get(b"accept-encoding")))
 
 
 class _JSONResponse:
@@ -358,14 +363,13 @@ class _JSONResponse:
 
 _Response = Response | _JSONResponse
 _Handler = Callable[
-    [ParticipantLane, Scope, LaneDatabase, re.Match[str], bytes],
+    [ParticipantLane, dict[bytes, bytes], LaneDatabase, re.Match[str], bytes],
     Awaitable[_Response | None],
 ]
 _HANDLERS: dict[str, _Handler] = {
     "sign_up": ParticipantLane._sign_up,
     "answer": ParticipantLane._answer,
 }
-_ROUTES = ("sign_up", "bundle", "stimulus", "answer", "complete")
 _PATTERNS = (
     ("POST", _ANSWER_PATH, "answer"),
     ("GET", _STIMULUS_PATH, "stimulus"),
@@ -373,6 +377,7 @@ _PATTERNS = (
     ("POST", _SIGN_UP_PATH, "sign_up"),
     ("POST", _COMPLETE_PATH, "complete"),
 )
+_ROUTES = tuple(name for _, _, name in _PATTERNS)
 
 
 def _route(scope: Scope) -> tuple[str, re.Match[str]] | None:
