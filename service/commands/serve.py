@@ -22,6 +22,7 @@ from service.db.repositories.study import get_study
 from service.demo import DEMO_SLUG, seed_demo
 
 __all__ = [
+    "KEEP_ALIVE_S",
     "demo_exists",
     "demo_status",
     "participant_link_line",
@@ -112,6 +113,12 @@ def urls(settings: Settings, host: str, port: int) -> dict[str, str]:
     }
 
 
+# Keep-alive outlasts a participant's wait between requests under load (uvicorn's default is
+# 5 s, the same as common clients' idle expiry): a connection the server closes just as the
+# client reuses it is a failed request.
+KEEP_ALIVE_S = 30
+
+
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "serve",
@@ -160,9 +167,7 @@ def run(args: argparse.Namespace) -> int:
         access_log=not getattr(args, "no_access_log", False),
         # Session tokens and platform worker ids never reach the access log (service.web).
         log_config=access_log_config(),
-        # Keep-alive outlasts a participant's wait between requests under load (default 5 s):
-        # a connection closed just as the client reuses it is a failed request.
-        timeout_keep_alive=30,
+        timeout_keep_alive=KEEP_ALIVE_S,
         # httptools, with a response's head and body sent in one write (service.web).
         http=CoalescingHttpToolsProtocol,
     )

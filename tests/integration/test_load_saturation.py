@@ -24,6 +24,7 @@ import pytest
 import uvicorn
 from sqlalchemy import select
 
+from service.commands.serve import KEEP_ALIVE_S
 from service.config import Settings
 from service.db.engine import make_engine, make_sessionmaker, session_scope
 from service.db.models.study import Answer, Participant, Study
@@ -42,8 +43,11 @@ class _Server:
             probe.bind(("127.0.0.1", 0))
             self.port = int(probe.getsockname()[1])
         self.server = uvicorn.Server(
+            # The keep-alive of `demeanor serve`: with uvicorn's 5 s, equal to httpx's idle
+            # expiry, a slow run raced closing connections against their reuse (ReadError).
             uvicorn.Config(app, host="127.0.0.1", port=self.port, log_level="warning",
-                           access_log=False, backlog=CONCURRENCY * 2)
+                           access_log=False, backlog=CONCURRENCY * 2,
+                           timeout_keep_alive=KEEP_ALIVE_S)
         )
         self.thread = threading.Thread(target=self.server.run, daemon=True)
 
