@@ -9,9 +9,12 @@ only the cases a study sends thousands of times, with a few hand-written stateme
 * the completion of a session in progress whose trials are all answered.
 
 For anything else they return None having written nothing the caller will keep (it rolls the
-unit of work back), and the caller hands the request to the reference path, so every error and
-every rare path (a resume, a release, a duplicate, a conflict) keeps one implementation and one
-message. The rules and the values written are the reference's: the allocation policy, the
+unit of work back), and the caller hands the request to the reference path. An answer's and a
+completion's outcome is known only once the commit has returned (``AfterCommit``: on PostgreSQL
+their writes travel with the commit); when it is not confirmed, the request is handed on too,
+having kept at most the participant's activity time, which the reference path writes as well.
+So every error and every rare path (a resume, a release, a duplicate, a conflict) keeps one
+implementation and one message. The rules and the values written are the reference's: the allocation policy, the
 answer's columns (``answer_values``), the session view (``session_view``) and the completion
 (``completion_for``) are shared, and tests compare the rows both paths write.
 """
@@ -48,15 +51,17 @@ def try_sign_up(
     study = lane_repo.study_for_sign_up(connection, slug)
     if study is None or study.status != StudyStatus.OPEN.value:
         return None
-    if lane_repo.has_worker(connection, study.id, sign_up.platform, worker_id):
+    facts = lane_repo.sign_up_facts(
+        connection, study.id, sign_up.platform, worker_id,
+        now - timedelta(seconds=study.abandon_after_s),
+    )
+    if facts.has_worker:
         return None  # a resume
-    if lane_repo.has_stale_sessions(
-        connection, study.id, now - timedelta(seconds=study.abandon_after_s)
-    ):
+    if facts.has_stale_sessions:
         return None  # the reference releases them first
     checks = list(study.attention_checks)
-    datasets = lane_repo.dataset_rows(connection, study.id)
-    states = dataset_states_from(datasets, lane_repo.stimulus_counts(connection, study.id))
+    datasets = facts.datasets
+    states = dataset_states_from(datasets, facts.counts)
     try:
         allocation = allocate(states, len(checks), seeded_rng(None))
     except ValueError:
@@ -83,8 +88,11 @@ def try_sign_up(
 def try_store_new_answer(
     connection: Connection, token: str, trial_id: int, answer_in: sessions.AnswerIn,
     now: datetime,
-) -> sessions.AnswerOutcome | None:
-    """Store a first answer to ``trial_id`` and return its outcome, or None (nothing to keep)."""
+) -> lane_repo.AfterCommit[sessions.AnswerOutcome] | None:
+    """Store a first answer to ``trial_id`` and return its outcome, or None (nothing to keep).
+
+    The outcome holds once the commit has returned and confirmed the insert (``AfterCommit``);
+    when a concurrent first answer won, only the participant's activity time was written."""
     if len(token) not in sessions.TOKEN_LENGTHS or answer_in.watched_ms < 0:
         return None
     context = lane_repo.answer_context(connection, hash_token(token), trial_id)
@@ -105,9 +113,8 @@ def try_store_new_answer(
         context.trial_id, context.trial_kind, context.attention_expected,
         context.participant_id, ratings, answer_in, now,
     )
-    if not lane_repo.store_new_answer(connection, values):
-        return None  # a concurrent first answer won: the reference path tells which
-    return sessions.AnswerOutcome(
+    inserted = lane_repo.store_new_answer(connection, values)
+    outcome = sessions.AnswerOutcome(
         created=True,
         trial_id=context.trial_id,
         received_at=now,
@@ -115,6 +122,8 @@ def try_store_new_answer(
         answered=context.answered + 1,
         total=context.total,
     )
+    # Not inserted: a concurrent first answer won, and the reference path tells which.
+    return lane_repo.AfterCommit(outcome, inserted)
 
 
 _ITEMS_CACHE_MAX = 256
@@ -136,8 +145,9 @@ def _items(stored: str | list[dict[str, Any]]) -> tuple[Item, ...]:
 
 def try_complete(
     connection: Connection, token: str, now: datetime
-) -> sessions.Completion | None:
-    """Complete a session whose trials are all answered, or None (nothing to keep)."""
+) -> lane_repo.AfterCommit[sessions.Completion] | None:
+    """Complete a session whose trials are all answered, or None (nothing to keep); the
+    completion holds once the commit has confirmed that the session was still in progress."""
     if len(token) not in sessions.TOKEN_LENGTHS:
         return None
     context = lane_repo.completion_context(connection, hash_token(token))
@@ -146,14 +156,15 @@ def try_complete(
         or context.participant_status != _IN_PROGRESS
         or context.study_status not in _LIVE_STUDY
         or context.answered < context.total
-        or not lane_repo.mark_completed(connection, context.participant_id, now)
     ):
         return None
+    marked = lane_repo.mark_completed(connection, context.participant_id, now)
     details: dict[str, Any] = {
         "platform": context.platform,
         "assignment_id": context.assignment_id,
         "turk_submit_to": context.turk_submit_to,
     }
-    return sessions.completion_for(
+    completion = sessions.completion_for(
         context.completion_code, context.prolific_completion_url, **details
     )
+    return lane_repo.AfterCommit(completion, marked)

@@ -28,7 +28,9 @@ when free and has no busy timeout. When it would wait, the request goes to the r
 which waits in a worker thread; so a unit of work that holds the lock across awaits in a thread
 is never blocked by the loop it needs, and a unit of work on the loop never awaits, so it never
 holds the lock across one. On PostgreSQL, whose commits wait for the disk, the units of work
-run in a few worker threads of the lane's (``LaneDatabase``).
+run in a few worker threads of the lane's (``LaneDatabase``), on connections kept in psycopg's
+pipeline mode, so that statements sent before any result is read share one round trip
+(``service.db.repositories.lane``): an answer is two round trips instead of five.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ import re
 import sqlite3
 import threading
 from collections.abc import Awaitable, Callable
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
 import anyio
 import anyio.to_thread
@@ -101,21 +103,33 @@ class LaneDatabase:
         self.on_loop = engine.dialect.name == "sqlite"
         self._write_lock = sqlite_write_lock(engine) if self.on_loop else None
         self._idle: list[Connection] = []
+        # PostgreSQL: each connection's psycopg pipeline block (its context manager), entered
+        # at _take, by id(connection).
+        self._pipelines: dict[int, Any] = {}
         self._idle_lock = threading.Lock()
         self._limiter: anyio.CapacityLimiter | None = None
         self.served: dict[str, int] = dict.fromkeys(_ROUTES, 0)
         self.handed_on: dict[str, int] = dict.fromkeys(_ROUTES, 0)
 
-    async def run(self, work: Callable[[Connection], T | None], *, write: bool) -> T | None:
+    @overload
+    async def run(
+        self, work: Callable[[Connection], lane_repo.AfterCommit[T] | None], *, write: bool
+    ) -> T | None: ...
+
+    @overload
+    async def run(self, work: Callable[[Connection], T | None], *, write: bool) -> T | None: ...
+
+    async def run(self, work: Callable[[Connection], Any], *, write: bool) -> Any:
         """``work`` in one unit of work: committed when it returns a result, rolled back when
-        it returns None or raises (then None: hand the request on)."""
+        it returns None or raises (then None: hand the request on). A result ``AfterCommit``
+        is kept only if it is ``confirmed()`` once the commit has returned."""
         if self.on_loop:
             return self._unit(work, write)
         if self._limiter is None:
             self._limiter = anyio.CapacityLimiter(LANE_THREADS)
         return await anyio.to_thread.run_sync(self._unit, work, write, limiter=self._limiter)
 
-    def _unit(self, work: Callable[[Connection], T | None], write: bool) -> T | None:
+    def _unit(self, work: Callable[[Connection], Any], write: bool) -> Any:
         # The transaction is the driver's own (BEGIN, COMMIT or ROLLBACK on the DBAPI
         # connection): SQLAlchemy's begin and commit, with their events, cost a tenth of an
         # answer. On SQLite the process' write lock is taken here, as the engine's begin hook
@@ -137,11 +151,16 @@ class LaneDatabase:
                 except sqlite3.OperationalError:
                     self._give(connection)
                     return None
-            result = work(connection)
-            if result is None:
+            outcome = work(connection)
+            if outcome is None:
                 raw.rollback()
+                result = None
             else:
                 raw.commit()
+                if isinstance(outcome, lane_repo.AfterCommit):
+                    result = outcome.value if outcome.confirmed() else None
+                else:
+                    result = outcome
         except DemeanorError:
             raw.rollback()  # an expected error: the reference path answers it
             result = None
@@ -166,6 +185,14 @@ class LaneDatabase:
             elif connection.dialect.name == "postgresql":
                 connection.exec_driver_sql(f"SET lock_timeout = '{_PG_LOCK_TIMEOUT}'")
             connection.commit()
+            if connection.dialect.name == "postgresql":
+                # For the connection's life (left in close and _discard): each statement is
+                # sent at once and its result awaited only when read (module docstring).
+                raw: Any = connection.connection.dbapi_connection
+                pipeline = raw.pipeline()
+                pipeline.__enter__()
+                with self._idle_lock:
+                    self._pipelines[id(connection)] = pipeline
         except BaseException:
             connection.close()
             raise
@@ -177,6 +204,8 @@ class LaneDatabase:
 
     def _discard(self, connection: Connection) -> None:
         """Drop a connection after an error (rolling back whatever it began)."""
+        with self._idle_lock:
+            self._pipelines.pop(id(connection), None)  # closed with its connection
         try:
             connection.invalidate()
             connection.close()
@@ -186,7 +215,16 @@ class LaneDatabase:
     def close(self) -> None:
         with self._idle_lock:
             idle, self._idle = self._idle, []
+            pipelines, self._pipelines = self._pipelines, {}
         for connection in idle:
+            pipeline = pipelines.pop(id(connection), None)
+            if pipeline is not None:
+                try:  # back to ordinary mode, so that the pool can reset the connection
+                    pipeline.__exit__(None, None, None)
+                except Exception:
+                    _log.debug("leaving the lane's pipeline failed", exc_info=True)
+                    self._discard(connection)
+                    continue
             connection.close()
 
 

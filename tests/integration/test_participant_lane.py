@@ -18,6 +18,7 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
+from psycopg import pq
 from sqlalchemy import select, text, update
 
 from service.config import Settings
@@ -373,3 +374,54 @@ def test_a_new_sessions_view_is_what_reading_it_back_gives(lane: TestClient, slu
     again = lane.get(f"/api/v1/sessions/{through_lane['token']}").json()
     assert {k: v for k, v in through_lane.items() if k not in ("token", "resumed")} == {
         k: v for k, v in again.items() if k not in ("token", "resumed")}
+
+
+def test_writes_confirmed_after_the_commit_are_kept_only_when_confirmed(
+    lane: TestClient, slug: str, database_kind: str
+) -> None:
+    """An answer's insert is read after the commit (on PostgreSQL it travels with it): the
+    first unit of work keeps its outcome, a second insert for the same trial (what a concurrent
+    first answer meets) is not confirmed, so the lane hands the request on, and the trial keeps
+    exactly the first answer."""
+    from service.db.repositories import lane as lane_repo
+    from service.studies import sessions
+    from service.web.participant_lane import LaneDatabase
+
+    raw: Any = None
+    token = _sign_up(lane, slug, "RACE").json()["token"]
+    trial = lane.get(f"/api/v1/sessions/{token}").json()["trials"][0]
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    with app_state.sessionmaker() as db:
+        participant = db.scalars(select(Participant).where(Participant.worker_id == "RACE")).one()
+    database = LaneDatabase(app_state.engine)
+    try:
+        def store(watched_ms: int) -> Any:
+            answer_in = sessions.AnswerIn(ratings=dict(RATINGS), watched_ms=watched_ms)
+            values = sessions.answer_values(
+                trial["id"], trial["kind"], None, participant.id, dict(RATINGS), answer_in,
+                datetime.now(UTC),
+            )
+            return database._unit(
+                lambda c: lane_repo.AfterCommit(watched_ms, lane_repo.store_new_answer(c, values)),
+                True,
+            )
+
+        assert store(1111) == 1111
+        assert store(2222) is None
+        if database_kind == "postgres":
+            # The lane's connection stays in pipeline mode between units of work.
+            (connection,) = database._idle
+            raw = connection.connection.dbapi_connection
+            assert raw.pgconn.pipeline_status == pq.PipelineStatus.ON
+    finally:
+        database.close()
+    if raw is not None:
+        # Closing the lane gives its pool ordinary connections back (reset with a rollback).
+        assert raw.pgconn.pipeline_status == pq.PipelineStatus.OFF
+    with app_state.sessionmaker() as db:
+        stored = db.scalars(select(Answer).where(Answer.trial_id == trial["id"])).all()
+    assert [answer.watched_ms for answer in stored] == [1111]
+    # The unit of work left its connection usable: the API still answers the next trial.
+    follow_up = lane.get(f"/api/v1/sessions/{token}").json()
+    assert follow_up["next_trial_index"] == 1
+

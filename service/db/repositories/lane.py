@@ -6,15 +6,26 @@ joined lookup, one update and one insert per answer, run on the DBAPI cursor of 
 whose transaction SQLAlchemy began (so the SQLite write lock and its hooks still apply). Values
 go through the columns' own type processors, so the rows are exactly what the ORM writes and
 reads (tested side by side in tests/test_participant_lane.py).
+
+On PostgreSQL the lane's connections are in psycopg's pipeline mode
+(``service.web.participant_lane``): a statement is sent at once but its result is awaited only
+when read, so statements executed before any of them is read travel in one round trip, and
+statements never read before the commit travel with it. A round trip costs the server about
+0.1 ms of CPU here whatever it carries (BENCHMARKS.md), so these functions send first and read
+last: the sign-up's four lookups are one round trip (``sign_up_facts``), and an answer's writes
+(``store_new_answer``) and a completion's (``mark_completed``) go with the commit, their
+outcome read after it (``AfterCommit``). On SQLite every statement runs when executed; the
+order of reads is the same.
 """
 
 from __future__ import annotations
 
 import json
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import orjson
 from sqlalchemy.engine import Connection
@@ -22,23 +33,24 @@ from sqlalchemy.engine import Connection
 from service.db.base import UtcDateTime
 
 __all__ = [
+    "AfterCommit",
     "AnswerContext",
     "CompletionContext",
+    "SignUpFacts",
     "StudyRow",
     "add_participant",
     "answer_context",
     "completion_context",
-    "dataset_rows",
-    "has_stale_sessions",
-    "has_worker",
     "mark_completed",
     "raise_counts",
     "session_stimuli",
+    "sign_up_facts",
     "stimulus_cache_key",
-    "stimulus_counts",
     "store_new_answer",
     "study_for_sign_up",
 ]
+
+T = TypeVar("T")
 
 _ANSWER_CONTEXT = """
 SELECT p.id, p.status, s.status, s.items, t.id, t.kind, t.attention_expected, a.id,
@@ -125,6 +137,7 @@ WHERE k.token_hash = :token_hash
 _MARK_COMPLETED = """
 UPDATE participant SET status = 'completed', completed_at = :now, last_active_at = :now
 WHERE id = :participant_id AND status = 'in_progress'
+RETURNING id
 """
 # The bundle: a session's clips with what their cache keys need.
 _SESSION_STIMULI = """
@@ -242,11 +255,13 @@ def answer_context(
     )
 
 
-def store_new_answer(connection: Connection, values: dict[str, Any]) -> bool:
-    """Mark the participant active and insert the answer; False if the trial has one already.
+def store_new_answer(connection: Connection, values: dict[str, Any]) -> Callable[[], bool]:
+    """Mark the participant active and insert the answer; returns ``inserted``, to be called
+    after the commit: False if the trial had an answer already (a concurrent first answer won).
 
     ``values`` are the answer's columns as ``service.studies.sessions`` builds them (ratings as
-    a dict, datetimes aware). The caller's transaction is rolled back on False.
+    a dict, datetimes aware). When ``inserted()`` is False only the participant's
+    ``last_active_at`` was written, which the reference path that then answers writes too.
     """
     now = _bind_datetime(connection, values["received_at"])
     _execute(connection, _TOUCH_PARTICIPANT,
@@ -259,7 +274,28 @@ def store_new_answer(connection: Connection, values: dict[str, Any]) -> bool:
         "client_answered_at": _bind_datetime(connection, values["client_answered_at"]),
         "received_at": now,
     }
-    return _execute(connection, _INSERT_ANSWER, params).fetchone() is not None
+    return _read_later(connection, _execute(connection, _INSERT_ANSWER, params))
+
+
+def _read_later(connection: Connection, cursor: Any) -> Callable[[], bool]:
+    """Whether ``cursor``'s statement returned a row, as a call for after the commit.
+
+    psycopg (pipeline mode) reads the row with the commit's round trip; sqlite3 has stepped
+    the statement already, and its row is read now, before the commit can reset it.
+    """
+    if connection.dialect.name == "sqlite":
+        returned = cursor.fetchone() is not None
+        return lambda: returned
+    return lambda: cursor.fetchone() is not None
+
+
+@dataclass(frozen=True)
+class AfterCommit(Generic[T]):
+    """A unit of work's result whose writes are confirmed only once the commit has returned:
+    the caller commits, then keeps ``value`` if ``confirmed()``, else hands the request on."""
+
+    value: T
+    confirmed: Callable[[], bool]
 
 
 def stimulus_cache_key(
@@ -304,29 +340,37 @@ def study_for_sign_up(connection: Connection, slug: str) -> StudyRow | None:
     )
 
 
-def has_worker(connection: Connection, study_id: int, platform: str, worker_id: str) -> bool:
-    params = {"study_id": study_id, "platform": platform, "worker_id": worker_id}
-    return _execute(connection, _HAS_WORKER, params).fetchone() is not None
+@dataclass(frozen=True)
+class SignUpFacts:
+    """What a sign-up decides on, read in one round trip (see the module docstring)."""
+
+    # The worker has a session in this study already (a resume).
+    has_worker: bool
+    # A session in progress was last active before the study's abandon cutoff (one to release).
+    has_stale_sessions: bool
+    # ``(id, name, subset_size)`` of the study's datasets, as the assignment repository's.
+    datasets: list[tuple[int, str, int]]
+    # ``(dataset_id, stimulus_id, n_allocated)`` of every gait of the study.
+    counts: list[tuple[int, int, int]]
 
 
-def has_stale_sessions(connection: Connection, study_id: int, cutoff: datetime) -> bool:
-    """True when a session in progress was last active before ``cutoff`` (one to release)."""
-    params = {"study_id": study_id, "cutoff": _bind_datetime(connection, cutoff)}
-    return _execute(connection, _HAS_STALE, params).fetchone() is not None
-
-
-def dataset_rows(connection: Connection, study_id: int) -> list[tuple[int, str, int]]:
-    """``(id, name, subset_size)`` of the study's datasets, as the assignment repository's."""
-    rows = _execute(connection, _DATASETS, {"study_id": study_id}).fetchall()
-    return [(int(d), str(name), int(k)) for d, name, k in rows]
-
-
-def stimulus_counts(connection: Connection, study_id: int) -> list[tuple[int, int, int]]:
-    """``(dataset_id, stimulus_id, n_allocated)`` of every gait of the study."""
-    # Integer columns come back as ints from both drivers: the rows as they are.
-    rows: list[tuple[int, int, int]] = _execute(connection, _COUNTS,
-                                                {"study_id": study_id}).fetchall()
-    return rows
+def sign_up_facts(
+    connection: Connection, study_id: int, platform: str, worker_id: str, cutoff: datetime
+) -> SignUpFacts:
+    """The four lookups of a sign-up to study ``study_id``, all sent before any is read."""
+    worker = _execute(connection, _HAS_WORKER,
+                      {"study_id": study_id, "platform": platform, "worker_id": worker_id})
+    stale = _execute(connection, _HAS_STALE,
+                     {"study_id": study_id, "cutoff": _bind_datetime(connection, cutoff)})
+    datasets = _execute(connection, _DATASETS, {"study_id": study_id})
+    counts = _execute(connection, _COUNTS, {"study_id": study_id})
+    return SignUpFacts(
+        has_worker=worker.fetchone() is not None,
+        has_stale_sessions=stale.fetchone() is not None,
+        datasets=[(int(d), str(name), int(k)) for d, name, k in datasets.fetchall()],
+        # Integer columns come back as ints from both drivers: the rows as they are.
+        counts=counts.fetchall(),
+    )
 
 
 def add_participant(
@@ -401,10 +445,13 @@ def completion_context(connection: Connection, token_hash: str) -> CompletionCon
     )
 
 
-def mark_completed(connection: Connection, participant_id: int, now: datetime) -> bool:
-    """Mark a session in progress completed; False if it was not in progress any more."""
+def mark_completed(
+    connection: Connection, participant_id: int, now: datetime
+) -> Callable[[], bool]:
+    """Mark a session in progress completed; returns ``marked``, to be called after the
+    commit: False if the session was not in progress any more (nothing was written)."""
     params = {"participant_id": participant_id, "now": _bind_datetime(connection, now)}
-    return int(_execute(connection, _MARK_COMPLETED, params).rowcount) == 1
+    return _read_later(connection, _execute(connection, _MARK_COMPLETED, params))
 
 
 def session_stimuli(
