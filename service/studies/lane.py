@@ -14,9 +14,10 @@ completion's outcome is known only once the commit has returned (``AfterCommit``
 their writes travel with the commit); when it is not confirmed, the request is handed on too,
 having kept at most the participant's activity time, which the reference path writes as well.
 So every error and every rare path (a resume, a release, a duplicate, a conflict) keeps one
-implementation and one message. The rules and the values written are the reference's: the allocation policy, the
-answer's columns (``answer_values``), the session view (``session_view``) and the completion
-(``completion_for``) are shared, and tests compare the rows both paths write.
+implementation and one message. The rules and the values written are the reference's: the
+allocation policy, the answer's columns (``answer_values``), the session view
+(``session_view``) and the completion (``completion_for``) are shared, and tests compare the
+rows both paths write.
 """
 
 from __future__ import annotations

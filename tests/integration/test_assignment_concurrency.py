@@ -21,7 +21,14 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.db.engine import make_engine, make_sessionmaker, session_scope
-from service.db.models.study import Dataset, Participant, Stimulus, Study, Trial
+from service.db.models.study import (
+    Dataset,
+    Participant,
+    Stimulus,
+    StimulusAllocation,
+    Study,
+    Trial,
+)
 from service.studies.sessions import SignUp, start_session
 
 REPO = Path(__file__).resolve().parents[2]
@@ -35,6 +42,13 @@ def _check_balance(factory: sessionmaker[Session], slug: str, n_participants: in
         ).all()
         assert len(participants) == n_participants
         stimuli = db.scalars(select(Stimulus).where(Stimulus.study_id == study_id)).all()
+        allocated = {
+            int(stimulus_id): int(n)
+            for stimulus_id, n in db.execute(
+                select(StimulusAllocation.stimulus_id, StimulusAllocation.n_allocated)
+                .where(StimulusAllocation.study_id == study_id)
+            )
+        }
         rating_trials = db.execute(
             select(Trial.participant_id, Trial.stimulus_id)
             .join(Participant, Participant.id == Trial.participant_id)
@@ -42,13 +56,13 @@ def _check_balance(factory: sessionmaker[Session], slug: str, n_participants: in
         ).all()
         held = Counter(stimulus_id for _pid, stimulus_id in rating_trials)
         # The counters agree with what is stored: no lost or doubled update.
-        assert {s.id: s.n_allocated for s in stimuli} == {s.id: held[s.id] for s in stimuli}
+        assert {s.id: allocated[s.id] for s in stimuli} == {s.id: held[s.id] for s in stimuli}
         per_participant = Counter(pid for pid, _sid in rating_trials)
         pairs = Counter(rating_trials)
         assert max(pairs.values()) == 1  # never the same gait twice to a participant
         datasets = db.scalars(select(Dataset).where(Dataset.study_id == study_id)).all()
         for dataset in datasets:
-            counts = [s.n_allocated for s in stimuli if s.dataset_id == dataset.id]
+            counts = [allocated[s.id] for s in stimuli if s.dataset_id == dataset.id]
             assert max(counts) - min(counts) <= 1, (dataset.name, sorted(counts))
         subsets = {d.id: d.subset_size for d in datasets}
         for p in participants:
@@ -89,7 +103,8 @@ def test_fifty_concurrent_sign_ups_are_balanced(
                 select(Dataset).join(Study).where(Study.slug == slug)
             ):
                 total = db.scalar(
-                    select(func.sum(Stimulus.n_allocated)).where(Stimulus.dataset_id == dataset.id)
+                    select(func.sum(StimulusAllocation.n_allocated))
+                    .where(StimulusAllocation.dataset_id == dataset.id)
                 )
                 n_gaits = db.scalar(
                     select(func.count()).select_from(Stimulus)

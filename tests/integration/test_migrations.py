@@ -59,3 +59,57 @@ def test_drift_is_detected_when_a_model_changes(fresh_database_url: str) -> None
     changed.tables["study"].append_column(Column("not_migrated", Integer, nullable=True))
     diffs = _drift(fresh_database_url, changed)
     assert any("not_migrated" in str(diff) for diff in diffs)
+
+
+def test_revision_0005_moves_the_allocation_counters_and_keeps_every_row(
+    fresh_database_url: str,
+) -> None:
+    """Revision 0005 rebuilds ``stimulus`` on SQLite: the counters must survive both ways, and
+    nothing that references a stimulus (trials, features) may be lost to the rebuild."""
+    from sqlalchemy import text
+
+    from service.db.engine import make_sessionmaker
+    from service.studies.sessions import SignUp, start_session
+    from tests.integration.conftest import create_test_study
+
+    migrate(fresh_database_url)
+    engine = make_engine(fresh_database_url)
+    try:
+        factory = make_sessionmaker(engine)
+        slug = create_test_study(factory, "migrated", datasets=(("A", 6, 3),))
+        for worker in ("W1", "W2", "W3"):
+            with factory() as db:
+                start_session(db, slug, SignUp(platform="mturk", worker_id=worker))
+                db.commit()
+        with engine.begin() as conn:
+            # A row that cascades from its stimulus: a batch rebuild with foreign keys on
+            # would delete it.
+            conn.execute(text(
+                "INSERT INTO stimulus_feature (stimulus_id, feature_version, \"values\","
+                " computed_at) SELECT id, 'v-test', '[]', CURRENT_TIMESTAMP FROM stimulus"
+            ))
+
+        def snapshot(counter_sql: str) -> tuple[dict[int, int], int, int]:
+            with engine.connect() as conn:
+                counts = {int(k): int(n) for k, n in conn.execute(text(counter_sql))}
+                trials = conn.execute(text("SELECT count(*) FROM trial")).scalar_one()
+                features = conn.execute(text("SELECT count(*) FROM stimulus_feature")).scalar_one()
+            return counts, int(trials), int(features)
+
+        held = "SELECT stimulus_id, count(*) FROM trial WHERE kind = 'rating' GROUP BY stimulus_id"
+        with engine.connect() as conn:
+            expected = {int(k): int(n) for k, n in conn.execute(text(held))}
+        at_head = snapshot("SELECT stimulus_id, n_allocated FROM stimulus_allocation")
+        engine.dispose()
+
+        downgrade(fresh_database_url, "0004")
+        at_0004 = snapshot("SELECT id, n_allocated FROM stimulus")
+        migrate(fresh_database_url)
+        again = snapshot("SELECT stimulus_id, n_allocated FROM stimulus_allocation")
+    finally:
+        engine.dispose()
+    held_counts = {k: n for k, n in at_head[0].items() if n}
+    assert held_counts == expected and sum(expected.values()) == 9  # 3 participants x 3 gaits
+    assert at_head == at_0004 == again
+    assert at_head[1] > 0 and at_head[2] == 6
+    assert _drift(fresh_database_url) == []

@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.core.study.design import DEFAULT_ITEMS, default_attention_check
 from service.db.engine import make_engine, make_sessionmaker, session_scope
-from service.db.models.study import Dataset, Participant, Stimulus, Study
+from service.db.models.study import Dataset, Participant, StimulusAllocation, Study
 
 HOSTILE = '"><script>alert(1)</script><img src=x onerror=alert(2)>'
 ESCAPED = "&#34;&gt;&lt;script&gt;alert(1)&lt;/script&gt;&lt;img src=x onerror=alert(2)&gt;"
@@ -159,8 +159,8 @@ def test_mturk_preview_shows_the_description_and_allocates_nothing(
     assert _participants(committed, seeded.study_id) == 0
     with committed() as session:
         allocated = session.scalar(
-            select(func.coalesce(func.sum(Stimulus.n_allocated), 0)).where(
-                Stimulus.study_id == seeded.study_id
+            select(func.coalesce(func.sum(StimulusAllocation.n_allocated), 0)).where(
+                StimulusAllocation.study_id == seeded.study_id
             )
         )
     assert allocated == 0

@@ -9,7 +9,14 @@ from typing import Any
 import pytest
 from sqlalchemy import func, select
 
-from service.db.models.study import Answer, Participant, SessionToken, Stimulus, Trial
+from service.db.models.study import (
+    Answer,
+    Participant,
+    SessionToken,
+    Stimulus,
+    StimulusAllocation,
+    Trial,
+)
 
 RATINGS = {"submissive": 2, "withdrawn": 1, "dominant": 4, "confident": 5}
 AGREE = dict.fromkeys(RATINGS, 4)
@@ -190,7 +197,8 @@ def test_an_mturk_preview_allocates_nothing(client: Any, slug: str) -> None:
             select(func.count()).select_from(Participant).where(Participant.study_id == sid)
         ) == 0
         assert db.scalar(
-            select(func.sum(Stimulus.n_allocated)).where(Stimulus.study_id == sid)
+            select(func.sum(StimulusAllocation.n_allocated))
+            .where(StimulusAllocation.study_id == sid)
         ) == 0
 
 

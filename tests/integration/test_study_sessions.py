@@ -9,7 +9,7 @@ import pytest
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.db.models.study import Participant, Stimulus, Study
+from service.db.models.study import Participant, Stimulus, StimulusAllocation, Study
 from service.errors import Conflict, NotFound
 from service.studies import sessions
 from service.studies.sessions import AnswerIn, SignUp
@@ -20,7 +20,10 @@ RATINGS = {"submissive": 3, "withdrawn": 3, "dominant": 3, "confident": 3}
 
 def _counts(db: Session, slug: str) -> dict[str, int]:
     rows = db.execute(
-        select(Stimulus.gait_id, Stimulus.n_allocated).join(Study).where(Study.slug == slug)
+        select(Stimulus.gait_id, StimulusAllocation.n_allocated)
+        .join(StimulusAllocation, StimulusAllocation.stimulus_id == Stimulus.id)
+        .join(Study, Study.id == Stimulus.study_id)
+        .where(Study.slug == slug)
     )
     return {str(gait_id): int(n) for gait_id, n in rows}
 

@@ -7,9 +7,13 @@ Design notes
   adjectives without a schema change.
 * A ``trial`` has a ``kind`` and references its stimulus; a trial showing several gaits later
   gets a link table without touching this one.
-* ``stimulus.n_allocated`` counts the participants (in progress or completed) holding the gait
-  in a rating trial. It is maintained by the assignment repository under the per-study
-  allocation lock, so allocation reads O(gaits in the study), never O(answers).
+* ``stimulus_allocation.n_allocated`` counts the participants (in progress or completed)
+  holding the gait in a rating trial. It is maintained by the assignment repository under the
+  per-study allocation lock, so allocation reads O(gaits in the study), never O(answers). It
+  has a narrow table of its own, beside the stimulus and not in it: an update rewrites the
+  whole row, and a stimulus row carries its frames (about 115 KB; on SQLite about 29 overflow
+  pages, which a sign-up rewrote for each of its 6-12 gaits, 0.6 ms and 1.4 MB of WAL per
+  sign-up; revision 0005).
 * ``answer`` rows are immutable once written (an update raises); one answer per trial.
 """
 
@@ -44,6 +48,7 @@ __all__ = [
     "ParticipantStatus",
     "SessionToken",
     "Stimulus",
+    "StimulusAllocation",
     "Study",
     "StudyStatus",
     "Trial",
@@ -121,12 +126,7 @@ class Stimulus(Base):
     __tablename__ = "stimulus"
     __table_args__ = (
         UniqueConstraint("study_id", "gait_id"),
-        CheckConstraint("n_allocated >= 0", name="n_allocated_nonnegative"),
         CheckConstraint("fps > 0", name="fps_positive"),
-        # Covers every sign-up's read of the allocation counters (P, revision 0004): without
-        # it SQLite walks each row's frames blob (overflow pages) to reach n_allocated, 34 ms
-        # per sign-up for the demo's 179 gaits.
-        Index("ix_stimulus_allocation", "study_id", "id", "dataset_id", "n_allocated"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -141,8 +141,30 @@ class Stimulus(Base):
     frames: Mapped[bytes] = mapped_column(LargeBinary)
     source: Mapped[str] = mapped_column(String(500), default="")
     meta: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
-    n_allocated: Mapped[int] = mapped_column(Integer, default=0)
     created_at: Mapped[datetime] = mapped_column(UtcDateTime, default=utcnow)
+
+
+class StimulusAllocation(Base):
+    """A stimulus' allocation counter (module docstring), one row per stimulus.
+
+    ``study_id`` and ``dataset_id`` repeat the stimulus' (which never change; the row goes with
+    its stimulus), so that a sign-up's read of a study's counters is answered from one covering
+    index.
+    """
+
+    __tablename__ = "stimulus_allocation"
+    __table_args__ = (
+        CheckConstraint("n_allocated >= 0", name="n_allocated_nonnegative"),
+        Index("ix_stimulus_allocation_study_id_counts", "study_id", "stimulus_id", "dataset_id",
+              "n_allocated"),
+    )
+
+    stimulus_id: Mapped[int] = mapped_column(
+        ForeignKey("stimulus.id", ondelete="CASCADE"), primary_key=True
+    )
+    study_id: Mapped[int] = mapped_column(Integer)
+    dataset_id: Mapped[int] = mapped_column(Integer)
+    n_allocated: Mapped[int] = mapped_column(Integer, default=0)
 
 
 class Participant(Base):

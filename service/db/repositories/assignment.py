@@ -10,8 +10,9 @@ lock, so no two participants are allocated from a stale count:
 * SQLite: the unit of work begins with ``BEGIN IMMEDIATE`` (``service.db.engine.begin_write``),
   the database-wide write lock, which also serialises across processes.
 
-Counters: ``stimulus.n_allocated`` is changed only with relative ``UPDATE ... SET n = n + d``
-statements here, so reading the state of a study costs one query over its gaits.
+Counters: ``stimulus_allocation.n_allocated`` is changed only with relative
+``UPDATE ... SET n = n + d`` statements here, so reading the state of a study costs one query
+over its gaits.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from service.db.models.study import (
     Dataset,
     Participant,
     ParticipantStatus,
-    Stimulus,
+    StimulusAllocation,
     Study,
     Trial,
     TrialKind,
@@ -87,9 +88,9 @@ def adjust_counts(session: Session, stimulus_ids: Iterable[int], delta: int) -> 
         groups.setdefault(times, []).append(stimulus_id)
     for times, ids in groups.items():
         session.execute(
-            update(Stimulus)
-            .where(Stimulus.id.in_(sorted(ids)))
-            .values(n_allocated=Stimulus.n_allocated + delta * times)
+            update(StimulusAllocation)
+            .where(StimulusAllocation.stimulus_id.in_(sorted(ids)))
+            .values(n_allocated=StimulusAllocation.n_allocated + delta * times)
             .execution_options(synchronize_session=False)
         )
 

@@ -97,7 +97,8 @@ LIMIT 1
 """
 _DATASETS = "SELECT id, name, subset_size FROM dataset WHERE study_id = :study_id ORDER BY id"
 _COUNTS = """
-SELECT dataset_id, id, n_allocated FROM stimulus WHERE study_id = :study_id ORDER BY id
+SELECT dataset_id, stimulus_id, n_allocated FROM stimulus_allocation
+WHERE study_id = :study_id ORDER BY stimulus_id
 """
 _INSERT_PARTICIPANT = """
 INSERT INTO participant (study_id, dataset_id, platform, worker_id, assignment_id, hit_id,
@@ -122,7 +123,9 @@ INSERT INTO trial (participant_id, position, kind, stimulus_id, attention_instru
 VALUES (:participant_id, :position, :kind, :stimulus_id, :attention_instruction, {expected})
 """
 _TRIAL_IDS = "SELECT id FROM trial WHERE participant_id = :participant_id ORDER BY position"
-_RAISE_COUNTS = "UPDATE stimulus SET n_allocated = n_allocated + :delta WHERE id IN ({ids})"
+_RAISE_COUNTS = """
+UPDATE stimulus_allocation SET n_allocated = n_allocated + :delta WHERE stimulus_id IN ({ids})
+"""
 # Completion.
 _COMPLETION_CONTEXT = """
 SELECT p.id, p.status, p.platform, p.assignment_id, p.turk_submit_to, s.status, s.slug,

@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from service.db.models.study import Dataset, Stimulus, Study
+from service.db.models.study import Dataset, Stimulus, StimulusAllocation, Study
 from service.errors import NotFound
 
 __all__ = [
@@ -103,9 +103,13 @@ def add_stimulus(
         frames=frames_to_bytes(frames),
         source=source,
         meta=meta or {},
-        n_allocated=0,
     )
     session.add(stimulus)
+    session.flush()
+    session.add(StimulusAllocation(
+        stimulus_id=stimulus.id, study_id=stimulus.study_id, dataset_id=stimulus.dataset_id,
+        n_allocated=0,
+    ))
     session.flush()
     return stimulus
 
@@ -123,9 +127,10 @@ def get_stimulus(session: Session, stimulus_id: int) -> tuple[Stimulus, Study]:
 
 def stimulus_counts(session: Session, study_id: int) -> Sequence[tuple[int, int, int]]:
     """``(dataset_id, stimulus_id, n_allocated)`` for every gait of the study: O(gaits)."""
+    counter = StimulusAllocation
     rows = session.execute(
-        select(Stimulus.dataset_id, Stimulus.id, Stimulus.n_allocated)
-        .where(Stimulus.study_id == study_id)
-        .order_by(Stimulus.id)
+        select(counter.dataset_id, counter.stimulus_id, counter.n_allocated)
+        .where(counter.study_id == study_id)
+        .order_by(counter.stimulus_id)
     )
     return [(int(d), int(s), int(n)) for d, s, n in rows]
