@@ -1,0 +1,168 @@
+"""PostgreSQL's own CPU per participant: the lane's units of work without HTTP, in one run.
+
+Why the study-load target (5x psiTurk's participants/s) is out of reach on PostgreSQL on a
+2-core machine that also runs the crowd: this measures what the database server's backend
+process spends on one participant's units of work (sign-up, ten answers, completion), called in
+process through the participant lane's own code (``LaneDatabase``, psycopg pipeline mode), with
+no HTTP, no crowd and no app framework. The backend's CPU is read from ``/proc/<pid>/stat``
+(Linux; the server must be local). The baseline, measured on the same connection in the same
+run, is the cheapest unit of work there is: ``SELECT 1`` in a transaction (two round trips:
+BEGIN with the SELECT, then COMMIT).
+
+A fresh database on the local server (``DEMEANOR_TEST_POSTGRES_URL``, default
+``postgresql://postgres@127.0.0.1:5432/test`` as admin) is created, migrated, seeded with the
+demo study and dropped at the end.
+
+Run from the repository root: ``.venv/bin/python benchmarks/pg_unit_costs.py [--participants
+N]``. The last line printed is one JSON object of the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import psycopg
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+from service.db.base import utcnow  # noqa: E402
+from service.db.engine import make_engine, make_sessionmaker, session_scope  # noqa: E402
+from service.db.migrate import migrate  # noqa: E402
+from service.demo import DEMO_SLUG, seed_demo  # noqa: E402
+from service.studies import lane as lane_cases  # noqa: E402
+from service.studies import sessions  # noqa: E402
+from service.web.participant_lane import LaneDatabase  # noqa: E402
+
+ADMIN_URL = os.environ.get(
+    "DEMEANOR_TEST_POSTGRES_URL", "postgresql://postgres@127.0.0.1:5432/test"
+)
+# psiTurk's PostgreSQL figure at concurrency 32 (ANCHORS.md) and the target's factor.
+PSITURK_PER_S = 37
+TARGET_FACTOR = 5
+
+
+def backend_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of the backend process ``pid``."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def measure(participants: int, url: str) -> dict[str, Any]:
+    engine = make_engine(url)
+    with session_scope(make_sessionmaker(engine)) as session:
+        seed_demo(session)
+    database = LaneDatabase(engine)
+    try:
+        connection = database._take()
+        raw: Any = connection.connection.dbapi_connection
+        pid = int(raw.info.backend_pid)
+        database._give(connection)
+
+        cpu: dict[str, float] = {"sign_up": 0.0, "answer": 0.0, "complete": 0.0, "select_1": 0.0}
+        count: dict[str, int] = dict.fromkeys(cpu, 0)
+
+        def unit(kind: str, work: Callable[[Any], Any]) -> Any:
+            before = backend_cpu_s(pid)
+            result = database._unit(work, True)
+            cpu[kind] += backend_cpu_s(pid) - before
+            count[kind] += 1
+            if result is None:
+                raise RuntimeError(f"the lane handed a {kind} on; expected its common case")
+            return result
+
+        started = time.perf_counter()
+        for index in range(participants):
+            sign_up = sessions.SignUp(platform="direct", user_agent="pg_unit_costs")
+            view = unit(
+                "sign_up", lambda c, s=sign_up: lane_cases.try_sign_up(c, DEMO_SLUG, s, utcnow())
+            )
+            token = view.token or ""
+            for trial in view.trials:
+                answer = sessions.AnswerIn(
+                    ratings={item["name"]: 3 for item in trial.items}, watched_ms=5000
+                )
+                unit(
+                    "answer",
+                    lambda c, k=token, t=trial.id, a=answer: lane_cases.try_store_new_answer(
+                        c, k, t, a, utcnow()
+                    ),
+                )
+            unit("complete", lambda c, k=token: lane_cases.try_complete(c, k, utcnow()))
+            # The baseline, interleaved so that it sees the same machine.
+            for _ in range(10):
+                unit(
+                    "select_1",
+                    lambda c: c.connection.dbapi_connection.execute("SELECT 1").fetchone(),
+                )
+            if index == 0:
+                started = time.perf_counter()  # the first participant warms the statements
+                cpu = dict.fromkeys(cpu, 0.0)
+                count = dict.fromkeys(count, 0)
+        seconds = time.perf_counter() - started
+    finally:
+        database.close()
+        engine.dispose()
+    measured = participants - 1
+    per_unit = {k: 1000.0 * cpu[k] / count[k] for k in cpu if count[k]}
+    per_participant = sum(cpu[k] for k in ("sign_up", "answer", "complete")) / measured
+    ceiling = 2.0 / per_participant  # both cores doing nothing but this backend's work
+    return {
+        "participants": measured,
+        "answers_per_participant": count["answer"] / measured,
+        "backend_cpu_ms_per_unit": per_unit,
+        "backend_cpu_ms_per_participant": 1000.0 * per_participant,
+        "select_1_baseline_ms": per_unit["select_1"],
+        "participant_in_select_1_units": 1000.0 * per_participant / per_unit["select_1"],
+        "ceiling_participants_per_s_on_2_cores": ceiling,
+        "target_participants_per_s": PSITURK_PER_S * TARGET_FACTOR,
+        "seconds": seconds,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--participants", type=int, default=401, help="the first is a warm-up")
+    args = parser.parse_args()
+    if args.participants < 2:
+        parser.error("--participants must be at least 2 (the first one warms up)")
+    name = f"demeanor_pg_unit_costs_{uuid.uuid4().hex[:8]}"
+    with psycopg.connect(ADMIN_URL, autocommit=True) as admin:
+        admin.execute(f'CREATE DATABASE "{name}"')
+    base = ADMIN_URL.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://")
+    try:
+        url = f"{base}/{name}"
+        migrate(url)
+        figures = measure(args.participants, url)
+    finally:
+        with psycopg.connect(ADMIN_URL, autocommit=True) as admin:
+            admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    units = figures["backend_cpu_ms_per_unit"]
+    print(f"PostgreSQL backend CPU, {figures['participants']} participants in process (no HTTP):")
+    for kind in ("sign_up", "answer", "complete", "select_1"):
+        print(f"  {kind:9s} {units[kind]:.3f} ms")
+    print(
+        f"  per participant {figures['backend_cpu_ms_per_participant']:.2f} ms "
+        f"({figures['answers_per_participant']:.1f} answers) = "
+        f"{figures['participant_in_select_1_units']:.0f} x SELECT 1"
+    )
+    print(
+        f"  the database alone on both cores: at most "
+        f"{figures['ceiling_participants_per_s_on_2_cores']:.0f} participants/s "
+        f"(target {figures['target_participants_per_s']}/s, with the apps and the crowd on the "
+        "same cores)"
+    )
+    print(json.dumps({"benchmark": "pg_unit_costs", **figures}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
