@@ -131,11 +131,9 @@ _ITEMS_CACHE_MAX = 256
 _items_cache: dict[str, tuple[Item, ...]] = {}
 
 
-def _items(stored: str | list[dict[str, Any]]) -> tuple[Item, ...]:
-    """A study's items from their stored JSON; SQLite's text is parsed once per distinct text
-    (every answer needs them), PostgreSQL's driver hands them over parsed."""
-    if not isinstance(stored, str):
-        return items_from_json(stored)
+def _items(stored: str) -> tuple[Item, ...]:
+    """A study's items from their stored JSON text, parsed once per distinct text (every answer
+    needs them)."""
     found = _items_cache.get(stored)
     if found is None:
         if len(_items_cache) >= _ITEMS_CACHE_MAX:

@@ -53,7 +53,7 @@ __all__ = [
 T = TypeVar("T")
 
 _ANSWER_CONTEXT = """
-SELECT p.id, p.status, s.status, s.items, t.id, t.kind, t.attention_expected, a.id,
+SELECT p.id, p.status, s.status, {items_text}, t.id, t.kind, t.attention_expected, a.id,
        (SELECT count(*) FROM trial WHERE trial.participant_id = p.id),
        (SELECT count(*) FROM answer WHERE answer.participant_id = p.id)
 FROM session_token k
@@ -169,6 +169,9 @@ def _sql(connection: Connection, text: str) -> str:
             else ":attention_expected"
         )
         found = found.replace("{for_update}", " FOR UPDATE" if postgres else "")
+        # The study's items as their stored text on both databases: the caller parses each
+        # distinct text once (psycopg would parse the JSON of every answer's row).
+        found = found.replace("{items_text}", "CAST(s.items AS TEXT)" if postgres else "s.items")
         if dialect != "sqlite":
             found = _NAMED.sub(r"%(\1)s", found)
         _statements[(dialect, text)] = found
@@ -225,8 +228,8 @@ class AnswerContext:
     participant_id: int
     participant_status: str
     study_status: str
-    # As stored: JSON text on SQLite (parsed, and cached, by the caller), parsed on PostgreSQL.
-    items: str | list[dict[str, Any]]
+    # The stored JSON text (parsed, and cached, by the caller).
+    items: str
     trial_id: int | None
     trial_kind: str | None
     attention_expected: dict[str, Any] | None
@@ -248,7 +251,7 @@ def answer_context(
         participant_id=int(row[0]),
         participant_status=str(row[1]),
         study_status=str(row[2]),
-        items=row[3],
+        items=str(row[3]),
         trial_id=None if row[4] is None else int(row[4]),
         trial_kind=row[5],
         attention_expected=_json(connection, row[6]),
