@@ -44,8 +44,11 @@ __all__ = [
     "warm_cache",
 ]
 
-JOINT_DECIMALS = 4
-# The demo's 179 clips take ~41 MB as JSON and ~10 MB gzipped (twice: the gzip form and the
+# Millimetres: a 2 m figure drawn 600 px tall moves 0.3 px per millimetre, so a player cannot show
+# finer; against 0.1 mm it makes a session's bundle a quarter smaller on the wire (513 -> about
+# 395 KB gzipped for 13 clips), which a participant on a phone downloads at the start.
+JOINT_DECIMALS = 3
+# The demo's 179 clips take ~36 MB as JSON and ~8 MB gzipped (twice: the gzip form and the
 # bundle piece): all of them fit.
 CACHE_MAX_BYTES = 96 * 1024 * 1024
 # Level 6 (the middleware's) costs ~3 ms per 232 KB clip once; cached, it costs nothing again.
@@ -146,7 +149,6 @@ def stimulus_payload(session: Session, stimulus_id: int) -> dict[str, Any]:
     stimulus, study = get_stimulus(session, stimulus_id)
     if study.status not in _SERVED_STATUSES:
         raise NotFound(f"no stimulus with id {stimulus_id} in a running study")
-    # 0.1 mm is far below what a player can show and halves the payload against full float64.
     frames = np.round(frames_from_bytes(stimulus.frames), JOINT_DECIMALS)
     return {
         "id": stimulus.id,

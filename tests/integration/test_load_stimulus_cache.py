@@ -14,7 +14,7 @@ from sqlalchemy import select, update
 
 from service.db.models.study import Stimulus, Study
 from service.db.repositories.study import frames_from_bytes
-from service.studies.stimuli import StimulusBody, StimulusCache
+from service.studies.stimuli import JOINT_DECIMALS, StimulusBody, StimulusCache
 
 
 def _first_stimulus(client: Any, slug: str) -> tuple[int, np.ndarray, float]:
@@ -44,7 +44,7 @@ def test_a_cached_stimulus_is_the_rounded_frames_with_an_etag_and_304(
     assert first.content == again.content  # decoded by the client: the same JSON twice
     payload = orjson.loads(first.content)
     assert payload["id"] == stimulus_id and payload["fps"] == fps
-    np.testing.assert_array_equal(np.array(payload["joints"]), np.round(frames, 4))
+    np.testing.assert_array_equal(np.array(payload["joints"]), np.round(frames, JOINT_DECIMALS))
     assert "gait_id" not in payload
 
     tag = first.headers["etag"]
