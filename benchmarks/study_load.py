@@ -18,12 +18,18 @@ Compared with ANCHORS.md's psiTurk 3.3.1 figures at the same concurrency.
 Before the measured runs, an unmeasured crowd of ``--warm-up`` participants (200) per backend
 takes the servers' and the crowd's start-up work (cache builds, kernels loading, features).
 
+``--repeats K`` runs every (N, C) K times, in K rounds over all of them so that a drift of the
+machine touches each alike, and ends with the medians per (database, N, C): ANCHORS.md's psiTurk
+figures are medians of 4 runs, and on these shared machines one run can be 20 % off its
+neighbours.
+
 Bounded: each run stops starting participants after ``--max-seconds``; servers are stopped by
 their PIDs and the PostgreSQL database is dropped at the end, also after an error.
 
 Run from the repository root:
 ``.venv/bin/python benchmarks/study_load.py [--participants 100,1000] [--concurrency 32,128]
-[--databases sqlite,postgres]``. The last line printed is one JSON object with every figure.
+[--databases sqlite,postgres] [--repeats 4]``. The last line printed is one JSON object with
+every figure.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ import json
 import os
 import platform
 import secrets
+import statistics
 import sys
 import tempfile
 import time
@@ -193,7 +200,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="participants of an unmeasured crowd per backend first (0: none)")
     parser.add_argument("--max-seconds", type=float, default=300.0,
                         help="per run: stop starting participants after this long")
+    parser.add_argument("--repeats", type=int, default=1, metavar="K",
+                        help="run every (N, C) K times and report the medians (psiTurk's "
+                             "figures are medians of 4)")
     args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error(f"--repeats is {args.repeats}; expected 1 or more")
     backends = [b.strip() for b in args.databases.split(",") if b.strip()]
     unknown = sorted(set(backends) - {"sqlite", "postgres"})
     if unknown:
@@ -220,18 +232,61 @@ def main(argv: list[str] | None = None) -> int:
                 servers.append(stack.enter_context(LocalServer(url, folder / "b", **quiet)))
             if args.warm_up:
                 warm_up(servers, args.warm_up, args.seed)
-            for participants in args.participants:
-                for concurrency in args.concurrency:
-                    row = run_one(backend, url, servers, participants, concurrency,
-                                  args.seed, args.max_seconds)
-                    results.append(row)
-                    print_run(row)
+            for repeat in range(args.repeats):
+                for participants in args.participants:
+                    for concurrency in args.concurrency:
+                        row = run_one(backend, url, servers, participants, concurrency,
+                                      args.seed, args.max_seconds)
+                        row["repeat"] = repeat
+                        results.append(row)
+                        print_run(row)
+    medians = median_rows(results) if args.repeats > 1 else []
+    for row in medians:
+        print_median(row)
     all_stored = all(r["stored_equals_acknowledged"] for r in results)
     print(f"stored == acknowledged in every run: {all_stored}; "
           f"total {time.perf_counter() - started:.0f} s")
     print(json.dumps({"benchmark": "study_load", "machine_cores": os.cpu_count(),
-                      "stored_equals_acknowledged": all_stored, "runs": results}))
+                      "stored_equals_acknowledged": all_stored, "repeats": args.repeats,
+                      "medians": medians, "runs": results}))
     return 0 if all_stored else 1
+
+
+def median_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per (database, N, C): the median and range of participants/s over the repeats, the
+    median ratio to psiTurk and the median answer p99."""
+    groups: dict[tuple[str, int, int], list[dict[str, Any]]] = {}
+    for row in results:
+        key = (row["database"], row["participants"], row["concurrency"])
+        groups.setdefault(key, []).append(row)
+    medians = []
+    for (database, participants, concurrency), rows in groups.items():
+        rates = [r["participants_per_s"] for r in rows]
+        psiturk = rows[0]["psiturk_participants_per_s"]
+        rate = statistics.median(rates)
+        medians.append({
+            "database": database,
+            "participants": participants,
+            "concurrency": concurrency,
+            "runs": len(rows),
+            "participants_per_s": round(rate, 1),
+            "participants_per_s_range": [min(rates), max(rates)],
+            "vs_psiturk": None if psiturk is None else round(rate / psiturk, 2),
+            "answer_p99_ms": statistics.median(r["latency_ms"]["answer"]["p99"] for r in rows),
+            "server_cpu_ms_per_participant": statistics.median(
+                r["server_cpu_ms_per_participant"] for r in rows
+            ),
+        })
+    return medians
+
+
+def print_median(row: dict[str, Any]) -> None:
+    low, high = row["participants_per_s_range"]
+    versus = "" if row["vs_psiturk"] is None else f" = {row['vs_psiturk']}x psiTurk"
+    print(f"median of {row['runs']}: {row['database']:<8} N={row['participants']:<5} "
+          f"C={row['concurrency']:<4} {row['participants_per_s']:>7.1f} participants/s"
+          f"{versus} (runs {low:.1f}-{high:.1f}), answer p99 {row['answer_p99_ms']} ms, "
+          f"server CPU {row['server_cpu_ms_per_participant']} ms/participant")
 
 
 if __name__ == "__main__":
