@@ -162,8 +162,13 @@ class LaneDatabase:
                 else:
                     result = outcome
         except DemeanorError:
-            raw.rollback()  # an expected error: the reference path answers it
-            result = None
+            result = None  # an expected error: the reference path answers it
+            try:
+                raw.rollback()
+            except Exception:  # the connection broke meanwhile: drop it, not the request
+                _log.debug("participant lane: rollback failed", exc_info=True)
+                self._discard(connection)
+                return None
         except Exception:
             _log.debug("participant lane: request handed on after an error", exc_info=True)
             self._discard(connection)

@@ -425,3 +425,31 @@ def test_writes_confirmed_after_the_commit_are_kept_only_when_confirmed(
     follow_up = lane.get(f"/api/v1/sessions/{token}").json()
     assert follow_up["next_trial_index"] == 1
 
+
+
+def test_a_connection_that_breaks_before_an_expected_error_is_dropped_not_kept(
+    lane: TestClient, database_kind: str
+) -> None:
+    """Work that meets an expected error (the reference path answers it) is rolled back; when
+    the rollback itself fails because the connection broke, the lane drops that connection and
+    the next unit of work gets a new one."""
+    from service.errors import Unprocessable
+    from service.web.participant_lane import LaneDatabase
+
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    database = LaneDatabase(app_state.engine)
+    try:
+        def break_then_fail(connection: Any) -> Any:
+            raw = connection.connection.dbapi_connection
+            raw.close()  # as a server restart or a killed backend would leave it
+            raise Unprocessable("an expected error after the connection broke")
+
+        assert database._unit(break_then_fail, True) is None
+        assert database._idle == []  # the broken connection was not given back
+        def select_one(connection: Any) -> Any:
+            return connection.connection.dbapi_connection.execute("SELECT 1").fetchone()[0]
+
+        assert database._unit(select_one, False) == 1
+        assert len(database._idle) == 1
+    finally:
+        database.close()
