@@ -30,7 +30,7 @@ from sqlalchemy.engine import Connection
 
 from service.core.study.assignment import allocate
 from service.core.study.design import Item, items_from_json, validate_ratings
-from service.db.models.study import ParticipantStatus, StudyStatus
+from service.db.models.study import RUNNING_STATUSES, ParticipantStatus, StudyStatus
 from service.db.repositories import lane as lane_repo
 from service.db.repositories.assignment import dataset_states_from, seeded_rng
 from service.studies import sessions
@@ -38,7 +38,6 @@ from service.studies.tokens import hash_token, new_token
 
 __all__ = ["try_complete", "try_sign_up", "try_store_new_answer"]
 
-_LIVE_STUDY = frozenset({StudyStatus.OPEN.value, StudyStatus.PAUSED.value})
 _IN_PROGRESS = ParticipantStatus.IN_PROGRESS.value
 
 
@@ -103,7 +102,7 @@ def try_store_new_answer(
         or context.trial_kind is None
         or context.answered_already
         or context.participant_status != _IN_PROGRESS
-        or context.study_status not in _LIVE_STUDY
+        or context.study_status not in RUNNING_STATUSES
     ):
         return None
     try:
@@ -153,7 +152,7 @@ def try_complete(
     if (
         context is None
         or context.participant_status != _IN_PROGRESS
-        or context.study_status not in _LIVE_STUDY
+        or context.study_status not in RUNNING_STATUSES
         or context.answered < context.total
     ):
         return None

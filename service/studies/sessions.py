@@ -34,6 +34,7 @@ from service.core.study.design import attention_passed, items_from_json, validat
 from service.db.base import utcnow
 from service.db.engine import begin_write
 from service.db.models.study import (
+    RUNNING_STATUSES,
     Answer,
     Participant,
     ParticipantStatus,
@@ -464,7 +465,7 @@ def _resume(
             f"worker {participant.worker_id!r} has already completed study {study.slug!r}; "
             "a study can be taken once"
         )
-    if study.status not in (StudyStatus.OPEN.value, StudyStatus.PAUSED.value):
+    if study.status not in RUNNING_STATUSES:
         raise Conflict(f"study {study.slug!r} is {study.status}; sessions cannot resume")
     if participant.status == ParticipantStatus.ABANDONED.value:
         _reactivate(session, participant, now)
@@ -487,7 +488,7 @@ def _by_token(session: Session, token: str) -> tuple[Participant, Study]:
 
 def _active(session: Session, study: Study, participant: Participant, now: datetime) -> None:
     """Allow writes only to live sessions of studies that are open or paused."""
-    if study.status not in (StudyStatus.OPEN.value, StudyStatus.PAUSED.value):
+    if study.status not in RUNNING_STATUSES:
         raise Conflict(f"study {study.slug!r} is {study.status}; no more answers are taken")
     if participant.status == ParticipantStatus.ABANDONED.value:
         _reactivate(session, participant, now)
@@ -518,7 +519,7 @@ def session_stimulus_ids(session: Session, token: str) -> list[int]:
     A session of a study that is not open or paused has none to show (404, as its clips).
     """
     participant, study = _by_token(session, token)
-    if study.status not in (StudyStatus.OPEN.value, StudyStatus.PAUSED.value):
+    if study.status not in RUNNING_STATUSES:
         raise NotFound(f"study {study.slug!r} is {study.status}; its clips are not served")
     ids = [trial.stimulus_id for trial, _ in responses_repo.participant_trials(session,
                                                                              participant.id)]
@@ -700,7 +701,7 @@ def sweep_abandoned(session: Session, *, now: datetime | None = None) -> int:
     slugs = list(
         session.scalars(
             select(Study.slug).where(
-                Study.status.in_([StudyStatus.OPEN.value, StudyStatus.PAUSED.value])
+                Study.status.in_(RUNNING_STATUSES)
             )
         )
     )

@@ -24,7 +24,7 @@ from sqlalchemy import bindparam, select
 from sqlalchemy.orm import Session
 
 from service.core.gait.gait import JOINT_NAMES
-from service.db.models.study import Stimulus, Study, StudyStatus
+from service.db.models.study import RUNNING_STATUSES, Stimulus, Study
 from service.db.repositories.study import frames_from_bytes, get_stimulus
 from service.errors import NotFound
 from service.gzip_pieces import DeflatePiece, assemble_gzip, deflate_piece
@@ -53,7 +53,6 @@ JOINT_DECIMALS = 3
 CACHE_MAX_BYTES = 96 * 1024 * 1024
 # Level 6 (the middleware's) costs ~3 ms per 232 KB clip once; cached, it costs nothing again.
 GZIP_LEVEL = 6
-_SERVED_STATUSES = (StudyStatus.OPEN.value, StudyStatus.PAUSED.value)
 
 
 @dataclass(frozen=True)
@@ -147,7 +146,7 @@ def stimulus_payload(session: Session, stimulus_id: int) -> dict[str, Any]:
     participants stay blind to them.
     """
     stimulus, study = get_stimulus(session, stimulus_id)
-    if study.status not in _SERVED_STATUSES:
+    if study.status not in RUNNING_STATUSES:
         raise NotFound(f"no stimulus with id {stimulus_id} in a running study")
     frames = np.round(frames_from_bytes(stimulus.frames), JOINT_DECIMALS)
     return {
@@ -215,7 +214,7 @@ def stimulus_cache_key(
 
 def is_served(status: str) -> bool:
     """True for the study statuses whose stimuli are public (open and paused)."""
-    return status in _SERVED_STATUSES
+    return status in RUNNING_STATUSES
 
 
 def stimulus_body(
@@ -230,7 +229,7 @@ def stimulus_body(
     if row is None:
         raise NotFound(f"no stimulus with id {stimulus_id}")
     status, slug, created_at, gait_id = row
-    if status not in _SERVED_STATUSES:
+    if status not in RUNNING_STATUSES:
         raise NotFound(f"no stimulus with id {stimulus_id} in a running study")
     key = stimulus_cache_key(str(session.get_bind().engine.url), stimulus_id, slug,
                              str(created_at), gait_id)
@@ -257,7 +256,7 @@ def warm_cache(
     with factory() as session:
         ids = list(session.scalars(
             select(Stimulus.id).join(Study, Study.id == Stimulus.study_id)
-            .where(Study.status.in_(_SERVED_STATUSES)).order_by(Stimulus.id)
+            .where(Study.status.in_(RUNNING_STATUSES)).order_by(Stimulus.id)
         ))
     built = 0
     for stimulus_id in ids:

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from datetime import datetime
 from enum import StrEnum
-from typing import Any
+from typing import Any, Final
 
 from sqlalchemy import (
     JSON,
@@ -42,6 +42,7 @@ from sqlalchemy.orm import Mapped, mapped_column, relationship
 from service.db.base import Base, UtcDateTime, utcnow
 
 __all__ = [
+    "RUNNING_STATUSES",
     "Answer",
     "Dataset",
     "Participant",
@@ -61,6 +62,11 @@ class StudyStatus(StrEnum):
     OPEN = "open"
     PAUSED = "paused"
     CLOSED = "closed"
+
+
+# A running study: its sessions go on. Open takes new participants; paused only lets those in
+# progress finish. Its clips are served, answers and completions taken, sessions resumed.
+RUNNING_STATUSES: Final = (StudyStatus.OPEN.value, StudyStatus.PAUSED.value)
 
 
 class ParticipantStatus(StrEnum):

@@ -19,7 +19,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.routing import Mount
 
 from service.core.study.design import DEFAULT_ANCHORS, items_from_json
-from service.db.models.study import ParticipantStatus, Study, StudyStatus
+from service.db.models.study import RUNNING_STATUSES, ParticipantStatus, Study, StudyStatus
 from service.db.repositories.responses import find_participant
 from service.db.repositories.study import get_study, list_datasets
 from service.errors import DemeanorError
@@ -141,7 +141,7 @@ def study_entry(slug: str, request: Request, db: DbSession) -> Response:
         context = {"study": study, "trials_hint": _trials_hint(db, study)}
         return _render(request, "participant/preview.html", context)
     # A paused study lets sessions in progress go on (the API's rule) but takes no one new.
-    if study.status not in (StudyStatus.OPEN.value, StudyStatus.PAUSED.value):
+    if study.status not in RUNNING_STATUSES:
         return _not_open(request, study.title)
     can_start = study.status == StudyStatus.OPEN.value
     if entry.worker_id is not None:
@@ -198,7 +198,7 @@ def study_already_completed(slug: str, request: Request, db: DbSession) -> Respo
     study = _study_or_page(request, db, slug)
     if isinstance(study, Response):
         return study
-    if study.status not in (StudyStatus.OPEN.value, StudyStatus.PAUSED.value):
+    if study.status not in RUNNING_STATUSES:
         return _not_open(request, study.title)
     return _message(
         request,
