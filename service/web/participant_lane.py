@@ -349,10 +349,7 @@ class ParticipantLane:
         status, slug, created_at, gait_id = found
         if not stimuli.is_served(status):
             return None
-        key = stimuli.stimulus_cache_key(
-            database.database_url, stimulus_id, slug, created_at, gait_id
-        )
-        body = stimuli.stimulus_cache.get(key)
+        body = _cached_clip(database, stimulus_id, slug, created_at, gait_id)
         if body is None:
             return None  # the reference route builds it and fills the cache
         return stimulus_response(
@@ -374,14 +371,20 @@ class ParticipantLane:
             return None
         bodies = []
         for stimulus_id, gait_id in dict.fromkeys(clips):
-            key = stimuli.stimulus_cache_key(
-                database.database_url, stimulus_id, slug, created_at, gait_id
-            )
-            body = stimuli.stimulus_cache.get(key)
+            body = _cached_clip(database, stimulus_id, slug, created_at, gait_id)
             if body is None:
                 return None  # the reference route builds the missing clip and fills the cache
             bodies.append(body)
         return bundle_response(bodies, _text(headers.get(b"accept-encoding")))
+
+
+def _cached_clip(
+    database: LaneDatabase, stimulus_id: int, slug: str, created_at: str, gait_id: str
+) -> stimuli.StimulusBody | None:
+    """A clip's cached body (None when not cached yet), under the reference route's key."""
+    key = stimuli.stimulus_cache_key(database.database_url, stimulus_id, slug, created_at,
+                                     gait_id)
+    return stimuli.stimulus_cache.get(key)
 
 
 class _JSONResponse:
