@@ -67,14 +67,11 @@ class StimulusBody:
     gzip: bytes
     etag: str
     gzip_etag: str
-    piece: DeflatePiece | None = None
+    piece: DeflatePiece
 
     @property
     def size(self) -> int:
-        return len(self.json) + len(self.gzip) + (len(self.piece.deflated) if self.piece else 0)
-
-    def deflated(self) -> DeflatePiece:
-        return self.piece if self.piece is not None else deflate_piece(self.json, GZIP_LEVEL)
+        return len(self.json) + len(self.gzip) + len(self.piece.deflated)
 
     def matches(self, if_none_match: str | None) -> bool:
         """True when an ``If-None-Match`` header names either representation (or is ``*``)."""
@@ -200,7 +197,7 @@ def bundle(bodies: Sequence[StimulusBody], *, gzip: bool) -> bytes:
     for index, body in enumerate(bodies):
         if index:
             pieces.append(_BUNDLE_PIECES[_BUNDLE_SEPARATOR])
-        pieces.append(body.deflated())
+        pieces.append(body.piece)
     pieces.append(_BUNDLE_PIECES[_BUNDLE_CLOSE])
     return assemble_gzip(pieces)
 

@@ -14,6 +14,7 @@ from sqlalchemy import select, update
 
 from service.db.models.study import Stimulus, Study
 from service.db.repositories.study import frames_from_bytes
+from service.gzip_pieces import deflate_piece
 from service.studies.stimuli import JOINT_DECIMALS, StimulusBody, StimulusCache
 
 
@@ -82,7 +83,7 @@ def test_closing_the_study_stops_serving_a_cached_stimulus(client: Any, slug: st
 def _body(n: int, tag: str) -> StimulusBody:
     data = b"x" * n
     return StimulusBody(json=data, gzip=gzip.compress(data, mtime=0), etag=f'"{tag}"',
-                        gzip_etag=f'"{tag}-gz"')
+                        gzip_etag=f'"{tag}-gz"', piece=deflate_piece(data))
 
 
 def test_the_cache_is_bounded_by_bytes_and_evicts_the_least_recently_used() -> None:
