@@ -36,8 +36,9 @@ def warm_up() -> None:
     with _lock:
         if _done.is_set():
             return
-        _warm_features()
-        _warm_joint_scanner()
+        walk = _walk()
+        _warm_features(walk)
+        _warm_joint_scanner(walk)
         _warm_svm_kernel()
         _done.set()
 
@@ -67,18 +68,18 @@ def _walk() -> np.ndarray:
     return np.asarray(synthesize_walk(params, n_frames=30, fps=30.0, seed=0).frames)
 
 
-def _warm_features() -> None:
+def _warm_features(walk: np.ndarray) -> None:
     from service.core.gait import Gait
     from service.core.gait.features import compute_features_many
 
     # A Gait's frames, as a request's: the read-only float64 arrays the kernels are typed for.
-    compute_features_many([Gait(frames=_walk(), fps=30.0)])
+    compute_features_many([Gait(frames=walk, fps=30.0)])
 
 
-def _warm_joint_scanner() -> None:
+def _warm_joint_scanner(walk: np.ndarray) -> None:
     from service.modeling.gait_payload import parse_classify_body
 
-    parse_classify_body(orjson.dumps({"fps": 30.0, "joints": np.round(_walk(), 5).tolist()}))
+    parse_classify_body(orjson.dumps({"fps": 30.0, "joints": np.round(walk, 5).tolist()}))
 
 
 def _warm_svm_kernel() -> None:

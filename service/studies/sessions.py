@@ -353,7 +353,6 @@ def participant_values(
 
 
 def new_participant(
-    participant_id: int | None,
     study_id: int,
     dataset_id: int,
     sign_up: SignUp,
@@ -362,7 +361,6 @@ def new_participant(
 ) -> Participant:
     """A new participant (detached) as the reference sign-up creates it."""
     return Participant(
-        id=participant_id,
         **participant_values(study_id, dataset_id, sign_up, worker_id),
         started_at=now,
         last_active_at=now,
@@ -437,9 +435,7 @@ def start_session(
     except ValueError as exc:
         raise Conflict(f"study {slug!r} cannot allocate: {exc}") from exc
     token = new_token()
-    participant = new_participant(
-        None, study.id, allocation.dataset_id, sign_up, worker_id, now
-    )
+    participant = new_participant(study.id, allocation.dataset_id, sign_up, worker_id, now)
     session.add(participant)
     session.flush()
     responses_repo.add_token(session, participant, hash_token(token))
