@@ -9,20 +9,18 @@ from __future__ import annotations
 
 import asyncio
 import socket
-import threading
 import time
 from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
 import pytest
-import uvicorn
 from starlette.applications import Starlette
 from starlette.requests import Request
 from starlette.responses import JSONResponse, Response, StreamingResponse
 from starlette.routing import Route
 
-from service.simulation.local_server import free_port
 from service.web.http_protocol import CoalescingHttpToolsProtocol
+from tests.integration.ml_support import live_server
 
 BIG = bytes(range(256)) * 1200  # 300 KB: handed on in parts, not joined
 
@@ -78,19 +76,8 @@ class _CountedProtocol(CoalescingHttpToolsProtocol):
 
 @pytest.fixture(scope="module")
 def port() -> Iterator[int]:
-    chosen = free_port()
-    config = uvicorn.Config(APP, host="127.0.0.1", port=chosen, http=_CountedProtocol,
-                            log_level="warning", lifespan="off")
-    server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 20
-    while not server.started:
-        assert time.monotonic() < deadline, "uvicorn did not start"
-        time.sleep(0.02)
-    yield chosen
-    server.should_exit = True
-    thread.join(10)
+    with live_server(APP, http=_CountedProtocol, lifespan="off") as url:
+        yield int(url.rsplit(":", 1)[1])
 
 
 def _read_response(sock: socket.socket, buffer: bytearray) -> tuple[bytes, bytes]:
