@@ -34,6 +34,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from service.core.per_thread import PerThreadCache
+
 __all__ = ["SvmKernel", "SvmOutputs"]
 
 
@@ -355,7 +357,8 @@ class SvmKernel:
         evaluate = _kernels()
         features = np.ascontiguousarray(features, dtype=np.float64)
         n_gaits = features.shape[0]
-        outputs = self._reused(n_gaits) if reuse else self._outputs(n_gaits)
+        key = (n_gaits, self.n_classes)
+        outputs = _reused_outputs.get(key) if reuse else _new_outputs(key)
         evaluate(
             features,
             *self.arguments,
@@ -368,27 +371,20 @@ class SvmKernel:
         )
         return outputs
 
-    def _outputs(self, n_gaits: int) -> SvmOutputs:
-        return SvmOutputs(
-            level5=np.empty(n_gaits, dtype=np.int64),
-            proba=np.empty((n_gaits, self.n_classes)),
-            decision=np.empty((n_gaits, self.n_classes)),
-            score=np.empty(n_gaits),
-            level3=np.empty(n_gaits, dtype=np.int64),
-            extent=np.empty(n_gaits),
-        )
-
-    def _reused(self, n_gaits: int) -> SvmOutputs:
-        cache: dict[tuple[int, int], SvmOutputs] | None = getattr(_reused, "outputs", None)
-        if cache is None:
-            cache = _reused.outputs = {}
-        key = (n_gaits, self.n_classes)
-        outputs = cache.get(key)
-        if outputs is None:
-            if len(cache) >= 8:
-                cache.clear()
-            outputs = cache[key] = self._outputs(n_gaits)
-        return outputs
 
 
-_reused = threading.local()
+def _new_outputs(shape: tuple[int, int]) -> SvmOutputs:
+    """Empty answer arrays for ``(n_gaits, n_classes)``."""
+    n_gaits, n_classes = shape
+    return SvmOutputs(
+        level5=np.empty(n_gaits, dtype=np.int64),
+        proba=np.empty((n_gaits, n_classes)),
+        decision=np.empty((n_gaits, n_classes)),
+        score=np.empty(n_gaits),
+        level3=np.empty(n_gaits, dtype=np.int64),
+        extent=np.empty(n_gaits),
+    )
+
+
+# This thread's answer arrays per (n_gaits, n_classes), for ``evaluate(reuse=True)``.
+_reused_outputs: PerThreadCache[tuple[int, int], SvmOutputs] = PerThreadCache(_new_outputs)

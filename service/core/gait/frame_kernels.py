@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.core.gait.gait import JOINT_INDEX
+from service.core.per_thread import PerThreadCache
 
 __all__ = [
     "N_VALUE_ROWS",
@@ -905,20 +906,10 @@ class _Workspace:
         self.cosines = self.values[rows["cos_neck"] : rows["back_vertical"] + 1]
 
 
-_workspaces = threading.local()
-
-
-def _workspace(n_gaits: int, n_frames: int) -> _Workspace:
-    """This thread's workspace for the shape, made on first use (a few shapes are kept)."""
-    spaces: dict[tuple[int, int], _Workspace] | None = getattr(_workspaces, "spaces", None)
-    if spaces is None:
-        spaces = _workspaces.spaces = {}
-    space = spaces.get((n_gaits, n_frames))
-    if space is None:
-        if len(spaces) >= 8:  # long clips of many lengths: keep memory bounded
-            spaces.clear()
-        space = spaces[(n_gaits, n_frames)] = _Workspace(n_gaits, n_frames)
-    return space
+# This thread's workspace per (n_gaits, n_frames), made on first use.
+_workspaces: PerThreadCache[tuple[int, int], _Workspace] = PerThreadCache(
+    lambda shape: _Workspace(*shape)
+)
 
 
 def gait_features(
@@ -938,7 +929,7 @@ def gait_features(
     _kernels()
     frames = _read_only(frames)
     n_gaits, n_frames = frames.shape[:2]
-    space = _workspace(n_gaits, n_frames)
+    space = _workspaces.get((n_gaits, n_frames))
     _jit_frame_stage(
         frames, space.fx, space.fz, space.values, space.speed, space.accel, space.jerk,
         space.sines,
