@@ -13,7 +13,14 @@ request type (session = allocation, stimulus = the bundle, answer, complete), an
 acknowledged and stored (counted in the database afterwards; stored must equal acknowledged),
 failures by status, and the answer rows already in the database before the run (runs share one
 database per backend, so later runs show whether speed stays flat as the tables grow).
-Compared with ANCHORS.md's psiTurk 3.3.1 figures at the same concurrency.
+
+The baseline is psiTurk 3.3.1, **measured in the same run** (``benchmarks/psiturk_baseline.py``:
+its production server and example project on a fresh database of the same kind, driven by the
+same HTTP client with the 13 requests its JavaScript makes, at the same N and C), right before
+or after each Demeanor run (the order alternates by repeat), so that both see the same hour of
+this drifting machine. The ratio ``vs_psiturk`` is against that run; ``vs_anchors`` is against
+ANCHORS.md's fixed figures, kept for reference. ``--baseline anchors`` skips psiTurk and uses
+only the fixed figures (no install, half the time).
 
 Before the measured runs, an unmeasured crowd of ``--warm-up`` participants (200) per backend
 takes the servers' and the crowd's start-up work (cache builds, kernels loading, features).
@@ -28,8 +35,8 @@ their PIDs and the PostgreSQL database is dropped at the end, also after an erro
 
 Run from the repository root:
 ``.venv/bin/python benchmarks/study_load.py [--participants 100,1000] [--concurrency 32,128]
-[--databases sqlite,postgres] [--repeats 4]``. The last line printed is one JSON object with
-every figure.
+[--databases sqlite,postgres] [--repeats 4] [--baseline measured|anchors]``. The last line
+printed is one JSON object with every figure.
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ from typing import Any
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 
+import psiturk_baseline  # noqa: E402  (the module beside this script)
 from sqlalchemy import func, select  # noqa: E402
 
 from service.db.engine import make_engine, make_sessionmaker, session_scope  # noqa: E402
@@ -116,6 +124,38 @@ def warm_up(servers: list[LocalServer], participants: int, seed: int) -> None:
           f"{time.perf_counter() - started:.1f} s (not counted)")
 
 
+def run_pair(backend: str, url: str, servers: list[LocalServer], participants: int,
+             concurrency: int, seed: int, max_seconds: float, *, baseline: str,
+             psiturk_first: bool) -> dict[str, Any]:
+    """Demeanor's run and, with ``baseline="measured"``, psiTurk's beside it (in the order
+    given), as one row whose ``vs_psiturk`` is the ratio of the two."""
+    measured = None
+    if baseline == "measured" and psiturk_first:
+        measured = psiturk_baseline.measure(backend, participants, concurrency,
+                                            max_seconds=max_seconds)
+    row = run_one(backend, url, servers, participants, concurrency, seed, max_seconds)
+    if baseline == "measured" and not psiturk_first:
+        measured = psiturk_baseline.measure(backend, participants, concurrency,
+                                            max_seconds=max_seconds)
+    anchor_rate, anchor_p99 = PSITURK[backend].get(concurrency, (None, None))
+    rate = row["participants_per_s"]
+    row["vs_anchors"] = None if anchor_rate is None else round(rate / anchor_rate, 2)
+    row["anchors_participants_per_s"] = anchor_rate
+    row["anchors_allocation_p99_ms"] = anchor_p99
+    if measured is not None:
+        row["psiturk"] = measured
+        row["psiturk_first"] = psiturk_first
+        row["psiturk_participants_per_s"] = measured["participants_per_s"]
+        row["psiturk_allocation_p99_ms"] = measured["latency_ms"]["allocation"]["p99"]
+        row["vs_psiturk"] = round(rate / measured["participants_per_s"], 2)
+    else:
+        row["psiturk_participants_per_s"] = anchor_rate
+        row["psiturk_allocation_p99_ms"] = anchor_p99
+        row["vs_psiturk"] = row["vs_anchors"]
+    row["baseline"] = "measured in this run" if measured is not None else "ANCHORS.md"
+    return row
+
+
 def run_one(backend: str, url: str, servers: list[LocalServer], participants: int,
             concurrency: int, seed: int, max_seconds: float) -> dict[str, Any]:
     before, _ = count_answers(url)
@@ -130,8 +170,6 @@ def run_one(backend: str, url: str, servers: list[LocalServer], participants: in
     server_cpu = sum(s.cpu_seconds() for s in servers) - cpu_before
     stored, distinct = count_answers(url, config.run_id)
     summary = report.summary()
-    psiturk_rate, psiturk_p99 = PSITURK[backend].get(concurrency, (None, None))
-    rate = summary["sessions_per_s"]
     return {
         "database": backend,
         "processes": len(servers),
@@ -141,7 +179,7 @@ def run_one(backend: str, url: str, servers: list[LocalServer], participants: in
         "answers_in_db_before": before,
         "seconds": summary["seconds"],
         "stopped_early": summary["stopped_early"],
-        "participants_per_s": rate,
+        "participants_per_s": summary["sessions_per_s"],
         "answers_per_s": summary["answers_per_s"],
         "sessions_completed": summary["sessions_completed"],
         "answers_sent": report.answers_sent,
@@ -160,9 +198,6 @@ def run_one(backend: str, url: str, servers: list[LocalServer], participants: in
             1000 * client_cpu / max(summary["sessions_completed"], 1), 1
         ),
         "server_libraries": sorted(set().union(*(s.loaded_libraries() for s in servers))),
-        "psiturk_participants_per_s": psiturk_rate,
-        "psiturk_allocation_p99_ms": psiturk_p99,
-        "vs_psiturk": None if psiturk_rate is None else round(rate / psiturk_rate, 2),
     }
 
 
@@ -176,17 +211,21 @@ def print_run(row: dict[str, Any]) -> None:
         f"{row['answers_stored']}  failures {row['failures'] or 'none'}"
     )
     print(f"          server CPU {row['server_cpu_ms_per_participant']} ms/participant "
-          f"(psiTurk about 50), crowd client CPU {row['client_cpu_ms_per_participant']} ms/"
-          f"participant; server uses {'+'.join(row['server_libraries']) or 'asyncio+h11'}; "
+          f"(ANCHORS.md: psiTurk about 50), crowd client CPU "
+          f"{row['client_cpu_ms_per_participant']} ms/participant; server uses "
+          f"{'+'.join(row['server_libraries']) or 'asyncio+h11'}; "
           f"load average before {row['load_average_1min_before']}")
     print("          " + "  ".join(
         f"{kind} p50 {lat[kind]['p50']} p99 {lat[kind]['p99']} ms" for kind in REQUEST_KINDS
         if lat[kind]["n"]
     ))
+    if "psiturk" in row:
+        print(f"          {psiturk_baseline.describe(row['psiturk'])}"
+              f"{' (run first)' if row['psiturk_first'] else ''}")
     if row["psiturk_participants_per_s"]:
-        print(f"          psiTurk at C={row['concurrency']}: {row['psiturk_participants_per_s']}"
-              f"/s, allocation p99 {row['psiturk_allocation_p99_ms']} ms -> "
-              f"{row['vs_psiturk']}x its participants/s")
+        print(f"          -> {row['vs_psiturk']}x psiTurk's participants/s "
+              f"({row['baseline']}); ANCHORS.md's {row['anchors_participants_per_s']}/s "
+              f"-> {row['vs_anchors']}x")
     sys.stdout.flush()
 
 
@@ -203,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=1, metavar="K",
                         help="run every (N, C) K times and report the medians (psiTurk's "
                              "figures are medians of 4)")
+    parser.add_argument("--baseline", choices=("measured", "anchors"), default="measured",
+                        help="psiTurk measured beside each run (default), or only ANCHORS.md's "
+                             "fixed figures")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error(f"--repeats is {args.repeats}; expected 1 or more")
@@ -214,7 +256,10 @@ def main(argv: list[str] | None = None) -> int:
     results: list[dict[str, Any]] = []
     started = time.perf_counter()
     print(f"study load: {platform.node()} ({os.cpu_count()} cores), python "
-          f"{platform.python_version()}; demo study, closed loop, no think time")
+          f"{platform.python_version()}; demo study, closed loop, no think time; baseline "
+          f"{'psiTurk measured in this run' if args.baseline == 'measured' else 'ANCHORS.md'}")
+    if args.baseline == "measured":
+        psiturk_baseline.ensure_installed()
     for backend in backends:
         with tempfile.TemporaryDirectory(prefix=f"demeanor-load-{backend}-") as tmp, \
                 ExitStack() as stack:
@@ -235,8 +280,9 @@ def main(argv: list[str] | None = None) -> int:
             for repeat in range(args.repeats):
                 for participants in args.participants:
                     for concurrency in args.concurrency:
-                        row = run_one(backend, url, servers, participants, concurrency,
-                                      args.seed, args.max_seconds)
+                        row = run_pair(backend, url, servers, participants, concurrency,
+                                       args.seed, args.max_seconds, baseline=args.baseline,
+                                       psiturk_first=repeat % 2 == 1)
                         row["repeat"] = repeat
                         results.append(row)
                         print_run(row)
@@ -244,7 +290,10 @@ def main(argv: list[str] | None = None) -> int:
     for row in medians:
         print_median(row)
     all_stored = all(r["stored_equals_acknowledged"] for r in results)
-    print(f"stored == acknowledged in every run: {all_stored}; "
+    psiturk_stored = all(r["psiturk"]["stored_equals_completed"] for r in results
+                         if "psiturk" in r)
+    print(f"stored == acknowledged in every run: {all_stored}; psiTurk stored every "
+          f"completed participant: {psiturk_stored}; "
           f"total {time.perf_counter() - started:.0f} s")
     print(json.dumps({"benchmark": "study_load", "machine_cores": os.cpu_count(),
                       "stored_equals_acknowledged": all_stored, "repeats": args.repeats,
@@ -262,16 +311,25 @@ def median_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     medians = []
     for (database, participants, concurrency), rows in groups.items():
         rates = [r["participants_per_s"] for r in rows]
-        psiturk = rows[0]["psiturk_participants_per_s"]
         rate = statistics.median(rates)
+        baselines = [r["psiturk_participants_per_s"] for r in rows
+                     if r["psiturk_participants_per_s"] is not None]
+        psiturk = statistics.median(baselines) if baselines else None
+        ratios = [r["vs_psiturk"] for r in rows if r["vs_psiturk"] is not None]
         medians.append({
             "database": database,
             "participants": participants,
             "concurrency": concurrency,
             "runs": len(rows),
+            "baseline": rows[0]["baseline"],
             "participants_per_s": round(rate, 1),
             "participants_per_s_range": [min(rates), max(rates)],
+            "psiturk_participants_per_s": None if psiturk is None else round(psiturk, 1),
+            # The ratio of the medians, and the range of the runs' own ratios.
             "vs_psiturk": None if psiturk is None else round(rate / psiturk, 2),
+            "vs_psiturk_range": [min(ratios), max(ratios)] if ratios else None,
+            "vs_anchors": rows[0]["vs_anchors"] and round(
+                rate / rows[0]["anchors_participants_per_s"], 2),
             "answer_p99_ms": statistics.median(r["latency_ms"]["answer"]["p99"] for r in rows),
             "server_cpu_ms_per_participant": statistics.median(
                 r["server_cpu_ms_per_participant"] for r in rows
@@ -282,7 +340,10 @@ def median_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def print_median(row: dict[str, Any]) -> None:
     low, high = row["participants_per_s_range"]
-    versus = "" if row["vs_psiturk"] is None else f" = {row['vs_psiturk']}x psiTurk"
+    versus = "" if row["vs_psiturk"] is None else (
+        f" = {row['vs_psiturk']}x psiTurk's {row['psiturk_participants_per_s']}/s "
+        f"({row['baseline']}; runs' ratios {row['vs_psiturk_range'][0]}-"
+        f"{row['vs_psiturk_range'][1]}x; {row['vs_anchors']}x ANCHORS.md)")
     print(f"median of {row['runs']}: {row['database']:<8} N={row['participants']:<5} "
           f"C={row['concurrency']:<4} {row['participants_per_s']:>7.1f} participants/s"
           f"{versus} (runs {low:.1f}-{high:.1f}), answer p99 {row['answer_p99_ms']} ms, "
