@@ -393,7 +393,9 @@ def measure(backend: str, participants: int, concurrency: int, *,
             PsiturkServer(bin_dir, Path(tmp), database_url) as server:
         run = _Run(server.url, participants, concurrency, max_seconds)
         cpu_before = server.cpu_seconds()
+        client_before = time.process_time()
         seconds = asyncio.run(run.run())
+        client_cpu = time.process_time() - client_before
         server_cpu = server.cpu_seconds() - cpu_before
         server.stop()
         stored = _stored_participants(database_url)
@@ -412,6 +414,7 @@ def measure(backend: str, participants: int, concurrency: int, *,
                               "p99": _percentile_ms(values, 0.99)}
                        for kind, values in run.latencies.items()},
         "server_cpu_ms_per_participant": round(1000 * server_cpu / max(run.completed, 1), 1),
+        "client_cpu_ms_per_participant": round(1000 * client_cpu / max(run.completed, 1), 1),
     }
 
 
@@ -420,7 +423,8 @@ def describe(row: dict[str, Any]) -> str:
     return (f"{row['server']} {row['database']:<8} N={row['participants']:<5} "
             f"C={row['concurrency']:<4} {row['participants_per_s']:>7.1f} participants/s, "
             f"allocation p50 {allocation['p50']} p99 {allocation['p99']} ms, server CPU "
-            f"{row['server_cpu_ms_per_participant']} ms/participant, completed/stored "
+            f"{row['server_cpu_ms_per_participant']} ms/participant (crowd client "
+            f"{row['client_cpu_ms_per_participant']}), completed/stored "
             f"{row['participants_completed']}/{row['participants_stored']}, failures "
             f"{row['failures'] or 'none'}")
 
