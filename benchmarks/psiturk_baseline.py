@@ -362,19 +362,22 @@ def _database(backend: str, folder: Path) -> Iterator[str]:
             conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
-def _stored_participants(database_url: str) -> int:
-    """psiTurk's participants that are COMPLETED with every trial in their stored data."""
-    query = "SELECT status, datastring FROM assignments"
+def _assignments(database_url: str) -> list[tuple[Any, ...]]:
+    """(status, condition, data) of every row of psiTurk's participant table."""
+    query = "SELECT status, cond, datastring FROM assignments"
     if database_url.startswith("sqlite:///"):
         with sqlite3.connect(database_url.removeprefix("sqlite:///")) as conn:
-            rows = conn.execute(query).fetchall()
-    else:
-        import psycopg
+            return conn.execute(query).fetchall()
+    import psycopg
 
-        with psycopg.connect(database_url, connect_timeout=5) as conn:
-            rows = conn.execute(query).fetchall()
+    with psycopg.connect(database_url, connect_timeout=5) as conn:
+        return conn.execute(query).fetchall()
+
+
+def _stored_participants(rows: list[tuple[Any, ...]]) -> int:
+    """psiTurk's participants that are COMPLETED with every trial in their stored data."""
     stored = 0
-    for status, datastring in rows:
+    for status, _, datastring in rows:
         if status != COMPLETED or not datastring:
             continue
         trials = [r for r in json.loads(datastring)["data"]
@@ -398,7 +401,9 @@ def measure(backend: str, participants: int, concurrency: int, *,
         client_cpu = time.process_time() - client_before
         server_cpu = server.cpu_seconds() - cpu_before
         server.stop()
-        stored = _stored_participants(database_url)
+        rows = _assignments(database_url)
+    stored = _stored_participants(rows)
+    conditions = Counter(cond for _, cond, _ in rows)
     return {
         "server": f"psiTurk {PSITURK_VERSION}",
         "database": backend,
@@ -409,6 +414,10 @@ def measure(backend: str, participants: int, concurrency: int, *,
         "participants_completed": run.completed,
         "participants_stored": stored,
         "stored_equals_completed": stored == run.completed,
+        # Its allocation counts, then inserts, unlocked (ANCHORS.md): how far apart the
+        # conditions' participant counts ended (a balanced allocator keeps it at most 1).
+        "condition_counts": [conditions[c] for c in sorted(conditions)],
+        "condition_spread": max(conditions.values()) - min(conditions.values()),
         "failures": dict(run.failures),
         "latency_ms": {kind: {"n": len(values), "p50": _percentile_ms(values, 0.50),
                               "p99": _percentile_ms(values, 0.99)}
@@ -426,7 +435,8 @@ def describe(row: dict[str, Any]) -> str:
             f"{row['server_cpu_ms_per_participant']} ms/participant (crowd client "
             f"{row['client_cpu_ms_per_participant']}), completed/stored "
             f"{row['participants_completed']}/{row['participants_stored']}, failures "
-            f"{row['failures'] or 'none'}")
+            f"{row['failures'] or 'none'}, conditions {row['condition_counts']} (spread "
+            f"{row['condition_spread']})")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -63,7 +63,7 @@ import psiturk_baseline  # noqa: E402  (the module beside this script)
 from sqlalchemy import func, select  # noqa: E402
 
 from service.db.engine import make_engine, make_sessionmaker, session_scope  # noqa: E402
-from service.db.models.study import Answer, Participant  # noqa: E402
+from service.db.models.study import Answer, Participant, StimulusAllocation  # noqa: E402
 from service.simulation.crowd import REQUEST_KINDS, CrowdConfig, run_crowd  # noqa: E402
 from service.simulation.local_server import LocalServer  # noqa: E402
 
@@ -108,6 +108,22 @@ def count_answers(url: str, run_id: str | None = None) -> tuple[int, int]:
                 )
             answers, trials = session.execute(query).one()
             return int(answers), int(trials)
+    finally:
+        engine.dispose()
+
+
+def allocation_spread(url: str) -> int:
+    """The largest difference between two gaits' allocation counts within one dataset (the
+    study service keeps it at most 1: balanced assignment, issue 3)."""
+    engine = make_engine(url)
+    try:
+        with session_scope(make_sessionmaker(engine), write=False) as session:
+            spreads = session.execute(
+                select(func.max(StimulusAllocation.n_allocated)
+                       - func.min(StimulusAllocation.n_allocated))
+                .group_by(StimulusAllocation.dataset_id)
+            ).scalars().all()
+            return int(max(spreads, default=0))
     finally:
         engine.dispose()
 
@@ -186,6 +202,7 @@ def run_one(backend: str, url: str, servers: list[LocalServer], participants: in
         "answers_acknowledged": report.answers_acknowledged,
         "answers_stored": stored,
         "stored_equals_acknowledged": stored == report.answers_acknowledged == distinct,
+        "allocation_spread_within_datasets": allocation_spread(url),
         "failures": summary["failures"],
         "latency_ms": summary["latency_ms"],
         # CPU the server processes spent, per completed participant: unlike wall-clock rates
@@ -208,7 +225,8 @@ def print_run(row: dict[str, Any]) -> None:
         f"C={row['concurrency']:<4} {row['participants_per_s']:>7.1f} participants/s "
         f"{row['answers_per_s']:>8.1f} answers/s  {row['seconds']:>7.1f} s  "
         f"sent/ack/stored {row['answers_sent']}/{row['answers_acknowledged']}/"
-        f"{row['answers_stored']}  failures {row['failures'] or 'none'}"
+        f"{row['answers_stored']}  failures {row['failures'] or 'none'}  allocation spread "
+        f"{row['allocation_spread_within_datasets']}"
     )
     print(f"          server CPU {row['server_cpu_ms_per_participant']} ms/participant "
           f"(ANCHORS.md: psiTurk about 50), crowd client CPU "
