@@ -6,6 +6,7 @@ order of ``JOINT_NAMES``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -80,7 +81,9 @@ def validate_frames(frames: Any, fps: Any) -> tuple[NDArray[np.float64], float]:
     if isinstance(fps, bool) or not isinstance(fps, int | float | np.integer | np.floating):
         raise GaitValidationError(f"fps is {fps!r} ({type(fps).__name__}); expected a number")
     fps_value = float(fps)
-    if not np.isfinite(fps_value) or not MIN_FPS <= fps_value <= MAX_FPS:
+    # math, not numpy: a ufunc call on one Python float costs four times as much (every
+    # Gait, so every /classify request, passes here).
+    if not math.isfinite(fps_value) or not MIN_FPS <= fps_value <= MAX_FPS:
         raise GaitValidationError(
             f"fps is {fps_value!r}; expected a finite number between {MIN_FPS:g} and {MAX_FPS:g}"
         )
