@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -29,6 +30,12 @@ class Settings(BaseSettings):
         default=None,
         description="Signs researcher session cookies; generated and kept in the data directory "
         "when unset",
+    )
+    sqlite_synchronous: Literal["full", "normal"] = Field(
+        default="full",
+        description="SQLite only: 'full' syncs every commit to disk, so a confirmed answer "
+        "survives a power loss; 'normal' syncs at checkpoints only (faster; the last commits "
+        "before a power loss or OS crash may be lost, never on an app crash)",
     )
     admin_email: str | None = None
     admin_password: SecretStr | None = None

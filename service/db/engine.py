@@ -1,8 +1,14 @@
 """Engine and session factories, and the one-commit unit of work.
 
 SQLite (the embedded default) gets WAL journaling, a busy timeout and foreign keys on every new
-connection. Its transactions are begun explicitly (pysqlite's own implicit BEGIN is switched off,
-the SQLAlchemy-documented recipe) so that a writing unit of work can start with
+connection, and ``synchronous=FULL`` unless asked otherwise (``SQLITE_SYNCHRONOUS``): each commit
+then waits for the WAL to reach the disk, so an answer the server has confirmed survives a power
+loss or an operating-system crash, as it does on PostgreSQL. ``NORMAL`` skips that wait (the
+disk is synced at checkpoints only): still safe against the app crashing, but the last commits
+before a power loss may be gone (SQLite's documentation of the pragma).
+
+SQLite's transactions are begun explicitly (pysqlite's own implicit BEGIN is switched off, the
+SQLAlchemy-documented recipe) so that a writing unit of work can start with
 ``BEGIN IMMEDIATE``: it then takes SQLite's single write lock up front and waits for it (busy
 timeout) instead of failing with "database is locked" when its read snapshot goes stale.
 PostgreSQL needs nothing special; allocation serialises with row locks (see the assignment
@@ -24,6 +30,7 @@ from sqlalchemy.orm import Session, sessionmaker
 __all__ = [
     "POOL_TIMEOUT_S",
     "SQLITE_BUSY_TIMEOUT_MS",
+    "SQLITE_SYNCHRONOUS",
     "WRITE_LOCK_WAIT_S",
     "WriteLockTimeout",
     "begin_write",
@@ -34,6 +41,8 @@ __all__ = [
 ]
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
+# The values of SQLite's synchronous pragma that make_engine accepts (module docstring).
+SQLITE_SYNCHRONOUS = ("full", "normal")
 # How long a unit of work of the web process waits for a pooled connection, and then (SQLite)
 # for this process' write lock. Both are the same budget, well below a client's timeout (the
 # crowd and the study page allow 60 s): past it the request is answered 503 with Retry-After
@@ -58,7 +67,7 @@ def sqlite_write_lock(engine: Engine) -> threading.Lock:
     return _write_locks[engine]
 
 
-def _install_sqlite_hooks(engine: Engine) -> None:
+def _install_sqlite_hooks(engine: Engine, synchronous: str) -> None:
     # Writers of this process queue on a lock instead of SQLite's busy handler, which polls
     # with sleeps of up to 100 ms and made 50 concurrent sign-ups take seconds. SQLite's own
     # lock still serialises writers of other processes.
@@ -81,7 +90,7 @@ def _install_sqlite_hooks(engine: Engine) -> None:
             cursor.execute("PRAGMA journal_mode=WAL")
             cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
             cursor.execute("PRAGMA foreign_keys=ON")
-            cursor.execute("PRAGMA synchronous=NORMAL")
+            cursor.execute(f"PRAGMA synchronous={synchronous.upper()}")
         finally:
             cursor.close()
 
@@ -127,11 +136,16 @@ def _install_sqlite_hooks(engine: Engine) -> None:
             release(connection)
 
 
-def make_engine(url: str, **kwargs: Any) -> Engine:
+def make_engine(url: str, *, sqlite_synchronous: str = "full", **kwargs: Any) -> Engine:
     """Build an engine for ``url`` (``sqlite:///FILE`` or ``postgresql+psycopg://...``).
 
-    Extra keyword arguments go to :func:`sqlalchemy.create_engine`.
+    ``sqlite_synchronous`` is SQLite's synchronous pragma, ``"full"`` or ``"normal"`` (module
+    docstring); PostgreSQL ignores it. Extra keyword arguments go to
+    :func:`sqlalchemy.create_engine`.
     """
+    if sqlite_synchronous not in SQLITE_SYNCHRONOUS:
+        raise ValueError(f"sqlite_synchronous is {sqlite_synchronous!r}; allowed: "
+                         f"{', '.join(SQLITE_SYNCHRONOUS)}")
     parsed = make_url(url)
     if parsed.get_backend_name() == "sqlite":
         connect_args = dict(kwargs.pop("connect_args", {}))
@@ -139,7 +153,7 @@ def make_engine(url: str, **kwargs: Any) -> Engine:
         connect_args.setdefault("check_same_thread", False)
         connect_args.setdefault("timeout", SQLITE_BUSY_TIMEOUT_MS / 1000)
         engine = create_engine(url, connect_args=connect_args, **kwargs)
-        _install_sqlite_hooks(engine)
+        _install_sqlite_hooks(engine, sqlite_synchronous)
         return engine
     kwargs.setdefault("pool_pre_ping", True)
     return create_engine(url, **kwargs)

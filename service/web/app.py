@@ -39,7 +39,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         # Enough connections for every request that may hold a session at once.
-        engine = make_engine(settings.database_url, **engine_pool_options())
+        engine = make_engine(settings.database_url, sqlite_synchronous=settings.sqlite_synchronous,
+                             **engine_pool_options())
         app.state.engine = engine
         app.state.sessionmaker = make_sessionmaker(engine)
         bootstrap_admin(app.state.sessionmaker, settings)
