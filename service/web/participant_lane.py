@@ -23,11 +23,16 @@ answers and the OpenAPI description; with ``DEMEANOR_PARTICIPANT_LANE=false`` th
 everything, and tests compare the two paths' answers and rows.
 
 On SQLite the lane's database work runs synchronously on the event loop, one unit of work at a
-time, on one connection that never waits for a lock: it takes this process' write lock only
+time, on connections that never wait for a lock: the lane takes this process' write lock only
 when free and has no busy timeout. When it would wait, the request goes to the reference path,
-which waits in a worker thread; so a unit of work that holds the lock across awaits in a thread
-is never blocked by the loop it needs, and a unit of work on the loop never awaits, so it never
-holds the lock across one. On PostgreSQL, whose commits wait for the disk, the units of work
+which waits in a worker thread; the loop never blocks on the lock, so a thread holding it is
+never blocked by the loop it needs. The writing units of work of one turn of the event loop
+share one transaction, each in a savepoint of its own, committed at the start of the next turn
+(group commit, ``_SqliteBatch``): with ``synchronous=FULL`` (``service.db.engine``) every commit
+waits for the disk, and one wait then serves every answer, sign-up and completion that arrived
+together. Their responses are sent only after that commit; a unit that fails rolls back its
+savepoint alone and is handed on, and a failed commit hands on every unit of the batch, having
+written nothing. On PostgreSQL, whose commits wait for the disk, the units of work
 run in a few worker threads of the lane's (``LaneDatabase``), on connections kept in psycopg's
 pipeline mode, so that statements sent before any result is read share one round trip
 (``service.db.repositories.lane``): an answer is two round trips instead of five.
@@ -35,11 +40,13 @@ pipeline mode, so that statements sent before any result is read share one round
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import re
 import sqlite3
 import threading
 from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
 from typing import Any, TypeVar, overload
 
 import anyio
@@ -83,11 +90,25 @@ LANE_THREADS = LANE_CONNECTIONS
 _PG_LOCK_TIMEOUT = "2s"
 
 
+@dataclass(eq=False)
+class _SqliteBatch:
+    """The lane's open SQLite transaction: the writing units of work of one turn of the event
+    loop, each in a savepoint, committed together at the start of the next turn. ``committed``
+    tells their requests whether the commit succeeded; ``broken`` marks a transaction that a
+    failure left unusable (it is rolled back instead)."""
+
+    connection: Connection
+    committed: asyncio.Future[bool]
+    broken: bool = False
+    units: int = 0
+
+
 class LaneDatabase:
     """The lane's connections (opened on first use, replaced after an error), and counters.
 
-    SQLite: one unit of work at a time on the event loop, on one connection (no pool checkout,
-    no pre-ping per request); it never waits for a lock (module docstring). PostgreSQL: a
+    SQLite: one unit of work at a time on the event loop (no pool checkout, no pre-ping per
+    request); it never waits for a lock, and the writing ones of one turn of the loop are
+    committed together (module docstring). PostgreSQL: a
     commit waits for the WAL to reach the disk, milliseconds on these machines, and on the
     loop it would hold up every other request of the process; there the units of work run in
     up to ``LANE_THREADS`` worker threads, each on an idle connection of the lane's, so commits
@@ -108,6 +129,10 @@ class LaneDatabase:
         self._pipelines: dict[int, Any] = {}
         self._idle_lock = threading.Lock()
         self._limiter: anyio.CapacityLimiter | None = None
+        self._batch: _SqliteBatch | None = None
+        # SQLite: how many batches were committed and how many units of work they carried.
+        self.batches_committed = 0
+        self.units_committed = 0
         self.served: dict[str, int] = dict.fromkeys(_ROUTES, 0)
         self.handed_on: dict[str, int] = dict.fromkeys(_ROUTES, 0)
 
@@ -124,33 +149,24 @@ class LaneDatabase:
         it returns None or raises (then None: hand the request on). A result ``AfterCommit``
         is kept only if it is ``confirmed()`` once the commit has returned."""
         if self.on_loop:
+            if write:
+                return await self._in_batch(work)
             return self._unit(work, write)
         if self._limiter is None:
             self._limiter = anyio.CapacityLimiter(LANE_THREADS)
         return await anyio.to_thread.run_sync(self._unit, work, write, limiter=self._limiter)
 
     def _unit(self, work: Callable[[Connection], Any], write: bool) -> Any:
-        # The transaction is the driver's own (BEGIN, COMMIT or ROLLBACK on the DBAPI
-        # connection): SQLAlchemy's begin and commit, with their events, cost a tenth of an
-        # answer. On SQLite the process' write lock is taken here, as the engine's begin hook
-        # takes it for the reference path, so the two paths' writers still exclude each other.
+        # PostgreSQL's units of work, and SQLite's reads. The transaction is the driver's own
+        # (BEGIN, COMMIT or ROLLBACK on the DBAPI connection): SQLAlchemy's begin and commit,
+        # with their events, cost a tenth of an answer.
         try:
             connection = self._take()
         except Exception:  # the database is unreachable: the reference path says so
             _log.debug("participant lane: no connection", exc_info=True)
             return None
         raw: Any = connection.connection.dbapi_connection
-        lock = self._write_lock if write and self.on_loop else None
-        if lock is not None and not lock.acquire(blocking=False):
-            self._give(connection)  # taken: the reference path waits for it in a thread
-            return None
         try:
-            if self.on_loop and write:
-                try:
-                    raw.execute("BEGIN IMMEDIATE")  # another process' writer: SQLITE_BUSY
-                except sqlite3.OperationalError:
-                    self._give(connection)
-                    return None
             outcome = work(connection)
             if outcome is None:
                 raw.rollback()
@@ -173,11 +189,110 @@ class LaneDatabase:
             _log.debug("participant lane: request handed on after an error", exc_info=True)
             self._discard(connection)
             return None
-        finally:
-            if lock is not None:
-                lock.release()
         self._give(connection)
         return result
+
+    async def _in_batch(self, work: Callable[[Connection], Any]) -> Any:
+        """SQLite: ``work`` in a savepoint of the open batch (opened here if none is), its
+        result once the batch has been committed; None to hand the request on."""
+        batch = self._batch or self._open_batch()
+        if batch is None:
+            return None
+        outcome = self._in_savepoint(batch, work)
+        if outcome is None:
+            return None
+        # shield: a request cancelled meanwhile must not cancel its batch-mates' commit.
+        if not await asyncio.shield(batch.committed):
+            return None
+        return outcome.value if isinstance(outcome, lane_repo.AfterCommit) else outcome
+
+    def _open_batch(self) -> _SqliteBatch | None:
+        # The process' write lock is held from here to the batch's commit, as the engine's
+        # begin hook holds it for the reference path, so the two paths' writers exclude each
+        # other; taken only when free (module docstring).
+        assert self._write_lock is not None
+        try:
+            connection = self._take()
+        except Exception:  # the database is unreachable: the reference path says so
+            _log.debug("participant lane: no connection", exc_info=True)
+            return None
+        if not self._write_lock.acquire(blocking=False):
+            self._give(connection)  # taken: the reference path waits for it in a thread
+            return None
+        raw: Any = connection.connection.dbapi_connection
+        try:
+            raw.execute("BEGIN IMMEDIATE")  # another process' writer: SQLITE_BUSY
+        except sqlite3.OperationalError:
+            self._write_lock.release()
+            self._give(connection)
+            return None
+        loop = asyncio.get_running_loop()
+        batch = self._batch = _SqliteBatch(connection, loop.create_future())
+        # Runs at the start of the loop's next turn, after every unit of this one.
+        loop.call_soon(self._commit_batch, batch)
+        return batch
+
+    def _in_savepoint(self, batch: _SqliteBatch, work: Callable[[Connection], Any]) -> Any:
+        """``work``'s outcome, kept in the batch; None (its savepoint rolled back) when it
+        returns None, raises, or is an ``AfterCommit`` not confirmed (on SQLite its statements
+        have run already, so that is known now)."""
+        raw: Any = batch.connection.connection.dbapi_connection
+        try:
+            raw.execute("SAVEPOINT lane_unit")
+        except Exception:
+            _log.debug("participant lane: savepoint failed", exc_info=True)
+            batch.broken = True
+            return None
+        try:
+            outcome = work(batch.connection)
+            if isinstance(outcome, lane_repo.AfterCommit) and not outcome.confirmed():
+                outcome = None
+        except DemeanorError:
+            outcome = None  # an expected error: the reference path answers it
+        except Exception:
+            _log.debug("participant lane: request handed on after an error", exc_info=True)
+            outcome = None
+        try:
+            if outcome is None:
+                raw.execute("ROLLBACK TO lane_unit")
+            raw.execute("RELEASE lane_unit")
+        except Exception:  # the connection broke: nothing of this batch can be kept
+            _log.debug("participant lane: leaving the savepoint failed", exc_info=True)
+            batch.broken = True
+            return None
+        if outcome is not None:
+            batch.units += 1
+        return outcome
+
+    def _commit_batch(self, batch: _SqliteBatch) -> None:
+        assert self._write_lock is not None
+        self._batch = None
+        raw: Any = batch.connection.connection.dbapi_connection
+        committed = False
+        if not batch.broken:
+            try:
+                raw.commit()
+                committed = True
+            except Exception:  # e.g. the disk is full: every unit of the batch is handed on
+                _log.warning("participant lane: a batch's commit failed; its %d requests go "
+                             "to the reference path", batch.units, exc_info=True)
+        usable = committed
+        if not committed:
+            try:
+                raw.rollback()
+                usable = True
+            except Exception:
+                _log.debug("participant lane: rollback after a failed batch", exc_info=True)
+        self._write_lock.release()
+        if usable:
+            self._give(batch.connection)
+        else:
+            self._discard(batch.connection)
+        if committed:
+            self.batches_committed += 1
+            self.units_committed += batch.units
+        if not batch.committed.done():
+            batch.committed.set_result(committed)
 
     def _take(self) -> Connection:
         with self._idle_lock:
@@ -218,6 +333,8 @@ class LaneDatabase:
             _log.debug("closing the lane's broken connection failed", exc_info=True)
 
     def close(self) -> None:
+        if self._batch is not None:  # its commit was due at the loop's next turn: now
+            self._commit_batch(self._batch)
         with self._idle_lock:
             idle, self._idle = self._idle, []
             pipelines, self._pipelines = self._pipelines, {}

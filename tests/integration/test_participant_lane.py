@@ -9,6 +9,7 @@ lock hands the request on instead of blocking the event loop.
 
 from __future__ import annotations
 
+import asyncio
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -401,10 +402,10 @@ def test_writes_confirmed_after_the_commit_are_kept_only_when_confirmed(
                 trial["id"], trial["kind"], None, participant.id, dict(RATINGS), answer_in,
                 datetime.now(UTC),
             )
-            return database._unit(
+            return asyncio.run(database.run(
                 lambda c: lane_repo.AfterCommit(watched_ms, lane_repo.store_new_answer(c, values)),
-                True,
-            )
+                write=True,
+            ))
 
         assert store(1111) == 1111
         assert store(2222) is None
@@ -444,12 +445,13 @@ def test_a_connection_that_breaks_before_an_expected_error_is_dropped_not_kept(
             raw.close()  # as a server restart or a killed backend would leave it
             raise Unprocessable("an expected error after the connection broke")
 
-        assert database._unit(break_then_fail, True) is None
+        assert asyncio.run(database.run(break_then_fail, write=True)) is None
         assert database._idle == []  # the broken connection was not given back
+
         def select_one(connection: Any) -> Any:
             return connection.connection.dbapi_connection.execute("SELECT 1").fetchone()[0]
 
-        assert database._unit(select_one, False) == 1
+        assert asyncio.run(database.run(select_one, write=False)) == 1
         assert len(database._idle) == 1
     finally:
         database.close()
