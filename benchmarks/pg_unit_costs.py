@@ -72,7 +72,7 @@ def measure(participants: int, url: str) -> dict[str, Any]:
 
         def unit(kind: str, work: Callable[[Any], Any]) -> Any:
             before = backend_cpu_s(pid)
-            result = database._unit(work, True)
+            result = database._unit(work)
             cpu[kind] += backend_cpu_s(pid) - before
             count[kind] += 1
             if result is None:

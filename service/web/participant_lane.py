@@ -147,16 +147,15 @@ class LaneDatabase:
     async def run(self, work: Callable[[Connection], Any], *, write: bool) -> Any:
         """``work`` in one unit of work: committed when it returns a result, rolled back when
         it returns None or raises (then None: hand the request on). A result ``AfterCommit``
-        is kept only if it is ``confirmed()`` once the commit has returned."""
+        is kept only if it is ``confirmed()`` (once the commit has returned; on SQLite, where
+        its statements have run already, before)."""
         if self.on_loop:
-            if write:
-                return await self._in_batch(work)
-            return self._unit(work, write)
+            return await self._in_batch(work) if write else self._unit(work)
         if self._limiter is None:
             self._limiter = anyio.CapacityLimiter(LANE_THREADS)
-        return await anyio.to_thread.run_sync(self._unit, work, write, limiter=self._limiter)
+        return await anyio.to_thread.run_sync(self._unit, work, limiter=self._limiter)
 
-    def _unit(self, work: Callable[[Connection], Any], write: bool) -> Any:
+    def _unit(self, work: Callable[[Connection], Any]) -> Any:
         # PostgreSQL's units of work, and SQLite's reads. The transaction is the driver's own
         # (BEGIN, COMMIT or ROLLBACK on the DBAPI connection): SQLAlchemy's begin and commit,
         # with their events, cost a tenth of an answer.
