@@ -94,13 +94,26 @@ def ensure_installed(root: Path | None = None) -> Path:
         return bin_dir
     print(f"installing psiTurk {PSITURK_VERSION} into {venv} (once; about a minute)")
     sys.stdout.flush()
-    subprocess.run([sys.executable, "-m", "venv", "--clear", str(venv)], check=True)
     pip = [str(bin_dir / "python"), "-m", "pip", "install", "-q", "--disable-pip-version-check"]
-    subprocess.run([*pip, f"psiturk=={PSITURK_VERSION}"], check=True)
+    _setup_step([sys.executable, "-m", "venv", "--clear", str(venv)])
+    _setup_step([*pip, f"psiturk=={PSITURK_VERSION}"])
     # pip warns that pyOpenSSL no longer matches psiTurk's pin: that is the point.
-    subprocess.run([*pip, *PSITURK_FIXES], check=True, stderr=subprocess.DEVNULL)
+    _setup_step([*pip, *PSITURK_FIXES])
     marker.write_text(f"psiturk=={PSITURK_VERSION} {' '.join(PSITURK_FIXES)}\n")
     return bin_dir
+
+
+def _setup_step(command: list[str]) -> None:
+    """Run one step of the install; a failure says which step, what it printed, and how to
+    benchmark without psiTurk."""
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:
+        output = (done.stderr or done.stdout).strip().splitlines()[-15:]
+        raise SystemExit(
+            f"installing psiTurk failed at: {' '.join(command)}\n" + "\n".join(output)
+            + "\n(no access to the package registry? --baseline anchors compares against "
+            "ANCHORS.md's fixed figures instead)"
+        )
 
 
 def _config(port: int, database_url: str) -> str:
