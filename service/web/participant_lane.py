@@ -32,10 +32,11 @@ share one transaction, each in a savepoint of its own, committed at the start of
 waits for the disk, and one wait then serves every answer, sign-up and completion that arrived
 together. Their responses are sent only after that commit; a unit that fails rolls back its
 savepoint alone and is handed on, and a failed commit hands on every unit of the batch, having
-written nothing. On PostgreSQL, whose commits wait for the disk, the units of work
-run in a few worker threads of the lane's (``LaneDatabase``), on connections kept in psycopg's
-pipeline mode, so that statements sent before any result is read share one round trip
-(``service.db.repositories.lane``): an answer is two round trips instead of five.
+written nothing. On PostgreSQL the units of work run on connections kept in psycopg's pipeline
+mode, so that statements sent before any result is read share one round trip
+(``service.db.repositories.lane``): an answer is two round trips instead of five. They run on
+the event loop when the database is on this machine (a round trip is cheaper than a hop to a
+thread), in a few worker threads of the lane's when it is elsewhere (``LaneDatabase``).
 """
 
 from __future__ import annotations
@@ -85,9 +86,14 @@ _MAX_ID = 2**31 - 1
 # How many of a process' lane units of work run at once on PostgreSQL (see LaneDatabase), each
 # on a connection of the lane's own, which the engine's pool holds beside the routes' share.
 LANE_THREADS = LANE_CONNECTIONS
-# PostgreSQL: how long a lane unit of work (in its thread) may wait for a row lock before the
-# request goes to the reference path instead.
+# PostgreSQL: how long a lane unit of work may wait for a row lock before the request goes to
+# the reference path instead: in a worker thread, and (much shorter) on the event loop, which
+# every other request of the process waits for meanwhile.
 _PG_LOCK_TIMEOUT = "2s"
+_PG_LOCK_TIMEOUT_ON_LOOP = "100ms"
+# A PostgreSQL host this close (loopback, or a Unix socket: no host) answers a round trip in
+# tens of microseconds, less than a hop to a worker thread and back costs.
+_LOCAL_HOSTS = frozenset({"", "localhost", "127.0.0.1", "::1"})
 
 
 @dataclass(eq=False)
@@ -108,21 +114,29 @@ class LaneDatabase:
 
     SQLite: one unit of work at a time on the event loop (no pool checkout, no pre-ping per
     request); it never waits for a lock, and the writing ones of one turn of the loop are
-    committed together (module docstring). PostgreSQL: a
-    commit waits for the WAL to reach the disk, milliseconds on these machines, and on the
-    loop it would hold up every other request of the process; there the units of work run in
-    up to ``LANE_THREADS`` worker threads, each on an idle connection of the lane's, so commits
-    overlap and the database groups them.
+    committed together (module docstring). PostgreSQL on another machine: every round trip
+    (and a commit's wait for the WAL to reach the disk) would hold up every other request of
+    the process on the loop; there the units of work run in up to ``LANE_THREADS`` worker
+    threads, each on an idle connection of the lane's, so commits overlap and the database
+    groups them. PostgreSQL on this machine (``pg_on_loop=None`` decides by the URL's host:
+    loopback or a Unix socket): a round trip costs less than the two thread hops, so the
+    units run on the loop like SQLite's reads, with a short lock timeout (a unit that would
+    wait longer is handed on). Two app processes on one local PostgreSQL served 69-81
+    participants/s that way against 49-67 in threads, at 8-9 ms of app CPU per participant
+    against 12-15 (BENCHMARKS.md).
 
     ``served`` counts the requests the lane answered by route, ``handed_on`` those it passed to
     the reference routes.
     """
 
-    def __init__(self, engine: Engine) -> None:
+    def __init__(self, engine: Engine, *, pg_on_loop: bool | None = None) -> None:
         self.engine = engine
         self.database_url = str(engine.url)
-        self.on_loop = engine.dialect.name == "sqlite"
-        self._write_lock = sqlite_write_lock(engine) if self.on_loop else None
+        sqlite = engine.dialect.name == "sqlite"
+        if pg_on_loop is None:
+            pg_on_loop = (engine.url.host or "") in _LOCAL_HOSTS
+        self.on_loop = sqlite or pg_on_loop
+        self._write_lock = sqlite_write_lock(engine) if sqlite else None
         self._idle: list[Connection] = []
         # PostgreSQL: each connection's psycopg pipeline block (its context manager), entered
         # at _take, by id(connection).
@@ -149,8 +163,10 @@ class LaneDatabase:
         it returns None or raises (then None: hand the request on). A result ``AfterCommit``
         is kept only if it is ``confirmed()`` (once the commit has returned; on SQLite, where
         its statements have run already, before)."""
+        if write and self._write_lock is not None:  # SQLite
+            return await self._in_batch(work)
         if self.on_loop:
-            return await self._in_batch(work) if write else self._unit(work)
+            return self._unit(work)
         if self._limiter is None:
             self._limiter = anyio.CapacityLimiter(LANE_THREADS)
         return await anyio.to_thread.run_sync(self._unit, work, limiter=self._limiter)
@@ -302,7 +318,8 @@ class LaneDatabase:
             if connection.dialect.name == "sqlite":
                 connection.exec_driver_sql("PRAGMA busy_timeout=0")  # never wait on the loop
             elif connection.dialect.name == "postgresql":
-                connection.exec_driver_sql(f"SET lock_timeout = '{_PG_LOCK_TIMEOUT}'")
+                timeout = _PG_LOCK_TIMEOUT_ON_LOOP if self.on_loop else _PG_LOCK_TIMEOUT
+                connection.exec_driver_sql(f"SET lock_timeout = '{timeout}'")
             connection.commit()
             if connection.dialect.name == "postgresql":
                 # For the connection's life (left in close and _discard): each statement is

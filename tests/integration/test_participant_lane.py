@@ -37,9 +37,11 @@ _VOLATILE = {"id", "worker_id", "prolific_session_id", "started_at", "last_activ
              "position"}  # where the attention check falls is random
 
 
-def _client(url: str, folder: Path, *, lane: bool) -> Iterator[TestClient]:
+def _client(url: str, folder: Path, *, lane: bool,
+            on_loop: bool | None = None) -> Iterator[TestClient]:
     settings = Settings(database_url=url, embedded_worker=False, data_dir=folder,
-                        participant_lane=lane, warm_stimuli=False)
+                        participant_lane=lane, warm_stimuli=False,
+                        participant_lane_on_loop=on_loop)
     with TestClient(create_app(settings)) as client:
         yield client
 
@@ -234,11 +236,22 @@ def test_every_request_the_lane_does_not_serve_gets_the_reference_answer(
 
 
 def test_a_lock_held_elsewhere_never_blocks_the_loop_and_the_answer_is_stored(
-    lane: TestClient, slug: str, database_kind: str
+    lane: TestClient, slug: str, database_kind: str, migrated_url: str, tmp_path: Path
 ) -> None:
-    """SQLite: the lane (on the loop) hands the answer on and the reference path waits for the
-    write lock in a thread. PostgreSQL: the lane's own thread waits for the row lock."""
-    token = _sign_up(lane, slug, "LOCK").json()["token"]
+    """SQLite, and PostgreSQL on this machine: the lane (on the loop) hands the answer on (at
+    once, or after its short lock timeout) and the reference path waits for the lock in a
+    thread. PostgreSQL elsewhere (the lane in worker threads): the lane's own thread waits for
+    the row lock."""
+    _answer_while_locked(lane, slug, database_kind, "LOCK", handed=1)
+    if database_kind == "postgres":
+        for threaded in _client(migrated_url, tmp_path / "threads", lane=True, on_loop=False):
+            assert not threaded.app.state.participant_lane.on_loop  # type: ignore[attr-defined]
+            _answer_while_locked(threaded, slug, database_kind, "LOCK-T", handed=0)
+
+
+def _answer_while_locked(lane: TestClient, slug: str, database_kind: str, worker: str,
+                         handed: int) -> None:
+    token = _sign_up(lane, slug, worker).json()["token"]
     trial = lane.get(f"/api/v1/sessions/{token}").json()["trials"][0]
     app_state = lane.app.state  # type: ignore[attr-defined]
     held = threading.Event()
@@ -247,7 +260,7 @@ def test_a_lock_held_elsewhere_never_blocks_the_loop_and_the_answer_is_stored(
         # SQLite: this process' write lock; PostgreSQL: the participant's row.
         with session_scope(app_state.sessionmaker) as db:
             if database_kind == "postgres":
-                db.execute(select(Participant).where(Participant.worker_id == "LOCK")
+                db.execute(select(Participant).where(Participant.worker_id == worker)
                            .with_for_update())
             held.set()
             time.sleep(0.5)
@@ -263,7 +276,6 @@ def test_a_lock_held_elsewhere_never_blocks_the_loop_and_the_answer_is_stored(
     # The reference path waited for the lock in a worker thread, then stored the answer.
     assert time.monotonic() - started >= 0.3
     _, handed_after = _counts(lane)
-    handed = 1 if database_kind == "sqlite" else 0
     assert handed_after["answer"] == handed_before["answer"] + handed
     with app_state.sessionmaker() as db:
         assert db.scalars(select(Answer).where(Answer.trial_id == trial["id"])).one()
@@ -384,22 +396,38 @@ def test_writes_confirmed_after_the_commit_are_kept_only_when_confirmed(
     first unit of work keeps its outcome, a second insert for the same trial (what a concurrent
     first answer meets) is not confirmed, so the lane hands the request on, and the trial keeps
     exactly the first answer."""
-    from service.db.repositories import lane as lane_repo
-    from service.studies import sessions
     from service.web.participant_lane import LaneDatabase
 
-    raw: Any = None
     token = _sign_up(lane, slug, "RACE").json()["token"]
-    trial = lane.get(f"/api/v1/sessions/{token}").json()["trials"][0]
+    trials = lane.get(f"/api/v1/sessions/{token}").json()["trials"]
     app_state = lane.app.state  # type: ignore[attr-defined]
     with app_state.sessionmaker() as db:
         participant = db.scalars(select(Participant).where(Participant.worker_id == "RACE")).one()
-    database = LaneDatabase(app_state.engine)
+    # PostgreSQL: the lane on the loop (a local database) and in worker threads (elsewhere).
+    modes = [None] if database_kind == "sqlite" else [True, False]
+    for index, pg_on_loop in enumerate(modes):
+        trial = trials[index]
+        database = LaneDatabase(app_state.engine, pg_on_loop=pg_on_loop)
+        _store_twice(database, trial, participant.id, database_kind)
+        with app_state.sessionmaker() as db:
+            stored = db.scalars(select(Answer).where(Answer.trial_id == trial["id"])).all()
+        assert [answer.watched_ms for answer in stored] == [1111]
+    # The units of work left their connections usable: the API still answers the next trial.
+    follow_up = lane.get(f"/api/v1/sessions/{token}").json()
+    assert follow_up["next_trial_index"] == len(modes)
+
+
+def _store_twice(database: Any, trial: dict[str, Any], participant_id: int,
+                 database_kind: str) -> None:
+    from service.db.repositories import lane as lane_repo
+    from service.studies import sessions
+
+    raw: Any = None
     try:
         def store(watched_ms: int) -> Any:
             answer_in = sessions.AnswerIn(ratings=dict(RATINGS), watched_ms=watched_ms)
             values = sessions.answer_values(
-                trial["id"], trial["kind"], None, participant.id, dict(RATINGS), answer_in,
+                trial["id"], trial["kind"], None, participant_id, dict(RATINGS), answer_in,
                 datetime.now(UTC),
             )
             return asyncio.run(database.run(
@@ -419,12 +447,6 @@ def test_writes_confirmed_after_the_commit_are_kept_only_when_confirmed(
     if raw is not None:
         # Closing the lane gives its pool ordinary connections back (reset with a rollback).
         assert raw.pgconn.pipeline_status == pq.PipelineStatus.OFF
-    with app_state.sessionmaker() as db:
-        stored = db.scalars(select(Answer).where(Answer.trial_id == trial["id"])).all()
-    assert [answer.watched_ms for answer in stored] == [1111]
-    # The unit of work left its connection usable: the API still answers the next trial.
-    follow_up = lane.get(f"/api/v1/sessions/{token}").json()
-    assert follow_up["next_trial_index"] == 1
 
 
 
