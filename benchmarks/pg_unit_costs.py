@@ -21,30 +21,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
-import uuid
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import psycopg
-
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
+
+from scratch_postgres import scratch_database, sqlalchemy_url  # noqa: E402  (beside this)
 
 from service.db.base import utcnow  # noqa: E402
 from service.db.engine import make_engine, make_sessionmaker, session_scope  # noqa: E402
 from service.db.migrate import migrate  # noqa: E402
 from service.demo import DEMO_SLUG, seed_demo  # noqa: E402
+from service.simulation.local_server import process_cpu_seconds  # noqa: E402
 from service.studies import lane as lane_cases  # noqa: E402
 from service.studies import sessions  # noqa: E402
 from service.web.participant_lane import LaneDatabase  # noqa: E402
 
-ADMIN_URL = os.environ.get(
-    "DEMEANOR_TEST_POSTGRES_URL", "postgresql://postgres@127.0.0.1:5432/test"
-)
 # psiTurk's PostgreSQL figure at concurrency 32 (ANCHORS.md) and the target's factor.
 PSITURK_PER_S = 37
 TARGET_FACTOR = 5
@@ -52,8 +48,7 @@ TARGET_FACTOR = 5
 
 def backend_cpu_s(pid: int) -> float:
     """User + system CPU seconds of the backend process ``pid``."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return process_cpu_seconds(pid)
 
 
 def measure(participants: int, url: str) -> dict[str, Any]:
@@ -134,17 +129,10 @@ def main() -> int:
     args = parser.parse_args()
     if args.participants < 2:
         parser.error("--participants must be at least 2 (the first one warms up)")
-    name = f"demeanor_pg_unit_costs_{uuid.uuid4().hex[:8]}"
-    with psycopg.connect(ADMIN_URL, autocommit=True) as admin:
-        admin.execute(f'CREATE DATABASE "{name}"')
-    base = ADMIN_URL.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://")
-    try:
-        url = f"{base}/{name}"
+    with scratch_database("demeanor_pg_unit_costs") as libpq_url:
+        url = sqlalchemy_url(libpq_url)
         migrate(url)
         figures = measure(args.participants, url)
-    finally:
-        with psycopg.connect(ADMIN_URL, autocommit=True) as admin:
-            admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
     units = figures["backend_cpu_ms_per_unit"]
     print(f"PostgreSQL backend CPU, {figures['participants']} participants in process (no HTTP):")
     for kind in ("sign_up", "answer", "complete", "select_1"):

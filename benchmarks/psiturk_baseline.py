@@ -42,7 +42,6 @@ import asyncio
 import json
 import os
 import secrets
-import signal
 import sqlite3
 import subprocess
 import sys
@@ -59,16 +58,19 @@ from typing import Any
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 
+from scratch_postgres import scratch_database  # noqa: E402  (the module beside this script)
+
 from service.simulation.http_client import HttpClient, TransportError  # noqa: E402
-from service.simulation.local_server import free_port  # noqa: E402
+from service.simulation.local_server import (  # noqa: E402
+    free_port,
+    process_cpu_seconds,
+    stop_process_group,
+)
 
 PSITURK_VERSION = "3.3.1"
 # Installed after psiTurk (see the module docstring); pinned so that every run measures the
 # same server.
 PSITURK_FIXES = ("pyopenssl==26.5.1", "psycopg2-binary==2.9.13")
-POSTGRES_ADMIN_URL = os.environ.get(
-    "DEMEANOR_TEST_POSTGRES_URL", "postgresql://postgres@127.0.0.1:5432/test"
-)
 TRIALS = 12
 ITEMS = ("submissive", "withdrawn", "dominant", "confident")
 PRELOADED_PAGES = (
@@ -200,17 +202,7 @@ class PsiturkServer:
         return sum(_cpu_seconds(pid) for pid in _process_tree(self.process.pid))
 
     def stop(self, timeout_s: float = 15.0) -> None:
-        process = self.process
-        if process is None or process.poll() is not None:
-            return
-        # The server leads its own process group (start_new_session): this reaches its
-        # gunicorn workers and nothing else.
-        os.killpg(process.pid, signal.SIGTERM)
-        try:
-            process.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait(timeout=timeout_s)
+        stop_process_group(self.process, timeout_s)  # gunicorn's master and its workers
 
     def __enter__(self) -> PsiturkServer:
         return self.start()
@@ -233,14 +225,11 @@ def _process_tree(pid: int) -> list[int]:
 
 
 def _cpu_seconds(pid: int) -> float:
+    # With the reaped children's: a gunicorn worker that was replaced still counts.
     try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
+        return process_cpu_seconds(pid, reaped_children=True)
     except FileNotFoundError:
         return 0.0
-    fields = stat.rsplit(")", 1)[1].split()
-    # utime, stime, and the reaped children's cutime, cstime: a gunicorn worker that was
-    # replaced still counts.
-    return sum(int(value) for value in fields[11:15]) / os.sysconf("SC_CLK_TCK")
 
 
 def _task_data(worker: str, assignment: str, hit: str, unique_id: str,
@@ -360,19 +349,10 @@ def _database(backend: str, folder: Path) -> Iterator[str]:
     if backend == "sqlite":
         yield f"sqlite:///{folder / 'participants.db'}"
         return
-    import psycopg
-
-    name = f"demeanor_psiturk_{secrets.token_hex(5)}"
-    with psycopg.connect(POSTGRES_ADMIN_URL, autocommit=True, connect_timeout=5) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    # psiTurk declares its data column TEXT unless its URL says ``postgres://`` (TEXT(n),
-    # which PostgreSQL refuses, otherwise); libpq reads that scheme too.
-    host = POSTGRES_ADMIN_URL.rsplit("/", 1)[0].split("://", 1)[1]
-    try:
-        yield f"postgres://{host}/{name}"
-    finally:
-        with psycopg.connect(POSTGRES_ADMIN_URL, autocommit=True, connect_timeout=5) as conn:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+    with scratch_database("demeanor_psiturk") as url:
+        # psiTurk declares its data column TEXT unless its URL says ``postgres://`` (TEXT(n),
+        # which PostgreSQL refuses, otherwise); libpq reads that scheme too.
+        yield url.replace("postgresql://", "postgres://", 1)
 
 
 def _assignments(database_url: str) -> list[tuple[Any, ...]]:

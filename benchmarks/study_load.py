@@ -46,20 +46,19 @@ import asyncio
 import json
 import os
 import platform
-import secrets
 import statistics
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 
-import psiturk_baseline  # noqa: E402  (the module beside this script)
+import psiturk_baseline  # noqa: E402  (the modules beside this script)
+from scratch_postgres import scratch_database, sqlalchemy_url  # noqa: E402
 from sqlalchemy import func, select  # noqa: E402
 
 from service.db.engine import make_engine, make_sessionmaker, session_scope  # noqa: E402
@@ -67,9 +66,6 @@ from service.db.models.study import Answer, Participant, StimulusAllocation  # n
 from service.simulation.crowd import REQUEST_KINDS, CrowdConfig, run_crowd  # noqa: E402
 from service.simulation.local_server import LocalServer  # noqa: E402
 
-POSTGRES_ADMIN_URL = os.environ.get(
-    "DEMEANOR_TEST_POSTGRES_URL", "postgresql://postgres@127.0.0.1:5432/test"
-)
 # ANCHORS.md: psiTurk 3.3.1, 1,000 participants, participants/s and allocation p99 (ms).
 PSITURK = {
     "sqlite": {8: (32, 197), 32: (31, 516), 128: (34, 1700)},
@@ -79,21 +75,6 @@ PSITURK = {
 
 def _ints(text: str) -> list[int]:
     return [int(part) for part in text.split(",") if part.strip()]
-
-
-@contextmanager
-def postgres_database() -> Iterator[str]:
-    import psycopg
-
-    name = f"demeanor_bench_{secrets.token_hex(5)}"
-    with psycopg.connect(POSTGRES_ADMIN_URL, autocommit=True, connect_timeout=5) as conn:
-        conn.execute(f'CREATE DATABASE "{name}"')
-    base = POSTGRES_ADMIN_URL.rsplit("/", 1)[0].replace("postgresql://", "postgresql+psycopg://")
-    try:
-        yield f"{base}/{name}"
-    finally:
-        with psycopg.connect(POSTGRES_ADMIN_URL, autocommit=True, connect_timeout=5) as conn:
-            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
 
 def count_answers(url: str, run_id: str | None = None) -> tuple[int, int]:
@@ -289,7 +270,8 @@ def main(argv: list[str] | None = None) -> int:
                 url = f"sqlite:///{folder / 'load.db'}"
                 servers = [stack.enter_context(LocalServer(url, folder / "a", **quiet))]
             else:
-                url = stack.enter_context(postgres_database())
+                url = sqlalchemy_url(
+                    stack.enter_context(scratch_database("demeanor_bench")))
                 # The first migrates and seeds the demo study; the second finds it there.
                 servers = [stack.enter_context(LocalServer(url, folder / "a", **quiet))]
                 servers.append(stack.enter_context(LocalServer(url, folder / "b", **quiet)))

@@ -18,7 +18,31 @@ from types import TracebackType
 
 import httpx
 
-__all__ = ["LocalServer", "free_port"]
+__all__ = ["LocalServer", "free_port", "process_cpu_seconds", "stop_process_group"]
+
+
+def process_cpu_seconds(pid: int, *, reaped_children: bool = False) -> float:
+    """User + system CPU seconds process ``pid`` has used so far (Linux ``/proc``), with its
+    waited-for children's if ``reaped_children``; FileNotFoundError once it is gone."""
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    # Fields after the parenthesised command name: utime, stime, cutime, cstime are the 12th
+    # to the 15th.
+    fields = stat.rsplit(")", 1)[1].split()
+    ticks = fields[11:15] if reaped_children else fields[11:13]
+    return sum(int(value) for value in ticks) / os.sysconf("SC_CLK_TCK")
+
+
+def stop_process_group(process: subprocess.Popen[bytes] | None, timeout_s: float = 15.0) -> None:
+    """Stop a server started with ``start_new_session`` (so it leads its own process group,
+    which reaches its workers and nothing else): SIGTERM, then SIGKILL after ``timeout_s``."""
+    if process is None or process.poll() is not None:
+        return
+    os.killpg(process.pid, signal.SIGTERM)
+    try:
+        process.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(timeout=timeout_s)
 
 
 def free_port() -> int:
@@ -103,12 +127,9 @@ class LocalServer:
         if self.process is None:
             return 0.0
         try:
-            stat = Path(f"/proc/{self.process.pid}/stat").read_text()
+            return process_cpu_seconds(self.process.pid)
         except FileNotFoundError:
             return 0.0
-        # Fields after the parenthesised command name; utime and stime are the 12th and 13th.
-        fields = stat.rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
     def loaded_libraries(self) -> set[str]:
         """Which of uvloop and httptools the server process has loaded (Linux ``/proc``)."""
@@ -127,17 +148,7 @@ class LocalServer:
             return ""
 
     def stop(self, timeout_s: float = 15.0) -> None:
-        process = self.process
-        if process is None or process.poll() is not None:
-            return
-        # The server leads its own process group (start_new_session), so this reaches its
-        # workers too and nothing else.
-        os.killpg(process.pid, signal.SIGTERM)
-        try:
-            process.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait(timeout=timeout_s)
+        stop_process_group(self.process, timeout_s)
 
     def kill(self) -> None:
         """SIGKILL the server's process group at once, as a crash would (no graceful shutdown)."""
