@@ -222,9 +222,11 @@ def print_run(row: dict[str, Any]) -> None:
         print(f"          {psiturk_baseline.describe(row['psiturk'])}"
               f"{' (run first)' if row['psiturk_first'] else ''}")
     if row["psiturk_participants_per_s"]:
+        anchors = ("" if row["anchors_participants_per_s"] is None else
+                   f"; ANCHORS.md's {row['anchors_participants_per_s']}/s -> "
+                   f"{row['vs_anchors']}x")
         print(f"          -> {row['vs_psiturk']}x psiTurk's participants/s "
-              f"({row['baseline']}); ANCHORS.md's {row['anchors_participants_per_s']}/s "
-              f"-> {row['vs_anchors']}x")
+              f"({row['baseline']}){anchors}")
     sys.stdout.flush()
 
 
@@ -316,6 +318,7 @@ def median_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
                      if r["psiturk_participants_per_s"] is not None]
         psiturk = statistics.median(baselines) if baselines else None
         ratios = [r["vs_psiturk"] for r in rows if r["vs_psiturk"] is not None]
+        anchors = rows[0]["anchors_participants_per_s"]
         medians.append({
             "database": database,
             "participants": participants,
@@ -328,8 +331,7 @@ def median_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
             # The ratio of the medians, and the range of the runs' own ratios.
             "vs_psiturk": None if psiturk is None else round(rate / psiturk, 2),
             "vs_psiturk_range": [min(ratios), max(ratios)] if ratios else None,
-            "vs_anchors": rows[0]["vs_anchors"] and round(
-                rate / rows[0]["anchors_participants_per_s"], 2),
+            "vs_anchors": None if anchors is None else round(rate / anchors, 2),
             "answer_p99_ms": statistics.median(r["latency_ms"]["answer"]["p99"] for r in rows),
             "server_cpu_ms_per_participant": statistics.median(
                 r["server_cpu_ms_per_participant"] for r in rows
@@ -340,10 +342,11 @@ def median_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def print_median(row: dict[str, Any]) -> None:
     low, high = row["participants_per_s_range"]
+    anchors = "" if row["vs_anchors"] is None else f"; {row['vs_anchors']}x ANCHORS.md"
     versus = "" if row["vs_psiturk"] is None else (
         f" = {row['vs_psiturk']}x psiTurk's {row['psiturk_participants_per_s']}/s "
         f"({row['baseline']}; runs' ratios {row['vs_psiturk_range'][0]}-"
-        f"{row['vs_psiturk_range'][1]}x; {row['vs_anchors']}x ANCHORS.md)")
+        f"{row['vs_psiturk_range'][1]}x{anchors})")
     print(f"median of {row['runs']}: {row['database']:<8} N={row['participants']:<5} "
           f"C={row['concurrency']:<4} {row['participants_per_s']:>7.1f} participants/s"
           f"{versus} (runs {low:.1f}-{high:.1f}), answer p99 {row['answer_p99_ms']} ms, "
