@@ -3,7 +3,8 @@
 Why the study-load target (5x psiTurk's participants/s) is out of reach on PostgreSQL on a
 2-core machine that also runs the crowd: this measures what the database server's backend
 process spends on one participant's units of work (sign-up, ten answers, completion), called in
-process through the participant lane's own code (``LaneDatabase``, psycopg pipeline mode), with
+process through the participant lane's own code (``LaneDatabase``: psycopg's asyncio connections
+in pipeline mode), with
 no HTTP, no crowd and no app framework. The backend's CPU is read from ``/proc/<pid>/stat``
 (Linux; the server must be local). The baseline, measured on the same connection in the same
 run, is the cheapest unit of work there is: ``SELECT 1`` in a transaction (two round trips:
@@ -20,6 +21,7 @@ N]``. The last line printed is one JSON object of the figures.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import sys
 import time
@@ -55,19 +57,23 @@ def measure(participants: int, url: str) -> dict[str, Any]:
     engine = make_engine(url)
     with session_scope(make_sessionmaker(engine)) as session:
         seed_demo(session)
-    database = LaneDatabase(engine)
     try:
-        connection = database._take()
-        raw: Any = connection.connection.dbapi_connection
-        pid = int(raw.info.backend_pid)
-        database._give(connection)
+        return asyncio.run(_measure(participants, LaneDatabase(engine)))
+    finally:
+        engine.dispose()
 
+
+async def _measure(participants: int, database: LaneDatabase) -> dict[str, Any]:
+    # One unit of work at a time: the lane keeps reusing its one connection, whose backend's
+    # CPU is read around each unit.
+    try:
+        pid = await database.run(lambda c: c.backend_pid, write=False)
         cpu: dict[str, float] = {"sign_up": 0.0, "answer": 0.0, "complete": 0.0, "select_1": 0.0}
         count: dict[str, int] = dict.fromkeys(cpu, 0)
 
-        def unit(kind: str, work: Callable[[Any], Any]) -> Any:
+        async def unit(kind: str, work: Callable[[Any], Any]) -> Any:
             before = backend_cpu_s(pid)
-            result = database._unit(work)
+            result = await database.run(work, write=True)
             cpu[kind] += backend_cpu_s(pid) - before
             count[kind] += 1
             if result is None:
@@ -77,7 +83,7 @@ def measure(participants: int, url: str) -> dict[str, Any]:
         started = time.perf_counter()
         for index in range(participants):
             sign_up = sessions.SignUp(platform="direct", user_agent="pg_unit_costs")
-            view = unit(
+            view = await unit(
                 "sign_up", lambda c, s=sign_up: lane_cases.try_sign_up(c, DEMO_SLUG, s, utcnow())
             )
             token = view.token or ""
@@ -85,27 +91,23 @@ def measure(participants: int, url: str) -> dict[str, Any]:
                 answer = sessions.AnswerIn(
                     ratings={item["name"]: 3 for item in trial.items}, watched_ms=5000
                 )
-                unit(
+                await unit(
                     "answer",
                     lambda c, k=token, t=trial.id, a=answer: lane_cases.try_store_new_answer(
                         c, k, t, a, utcnow()
                     ),
                 )
-            unit("complete", lambda c, k=token: lane_cases.try_complete(c, k, utcnow()))
+            await unit("complete", lambda c, k=token: lane_cases.try_complete(c, k, utcnow()))
             # The baseline, interleaved so that it sees the same machine.
             for _ in range(10):
-                unit(
-                    "select_1",
-                    lambda c: c.connection.dbapi_connection.execute("SELECT 1").fetchone(),
-                )
+                await unit("select_1", lambda c: c.execute("SELECT 1").fetchone())
             if index == 0:
                 started = time.perf_counter()  # the first participant warms the statements
                 cpu = dict.fromkeys(cpu, 0.0)
                 count = dict.fromkeys(count, 0)
         seconds = time.perf_counter() - started
     finally:
-        database.close()
-        engine.dispose()
+        await database.aclose()
     measured = participants - 1
     per_unit = {k: 1000.0 * cpu[k] / count[k] for k in cpu if count[k]}
     per_participant = sum(cpu[k] for k in ("sign_up", "answer", "complete")) / measured

@@ -55,10 +55,6 @@ class Settings(BaseSettings):
     # Serve the common case of answers and cached stimuli in the participant lane
     # (service.web.participant_lane); false sends every request through the FastAPI routes.
     participant_lane: bool = True
-    # PostgreSQL only: run the lane's units of work on the event loop (true) or in worker
-    # threads (false); unset: on the loop when the database is on this machine (loopback or
-    # a Unix socket), where a round trip costs less than a hop to a thread.
-    participant_lane_on_loop: bool | None = None
     # Build the stimulus cache of open studies in the background at start (service.studies).
     warm_stimuli: bool = True
     # Mount POST /api/v1/echo-size, the floor benchmarks/classify.py measures /classify against

@@ -26,7 +26,6 @@ from datetime import datetime, timedelta
 from typing import Any
 
 import orjson
-from sqlalchemy.engine import Connection
 
 from service.core.study.assignment import allocate
 from service.core.study.design import Item, items_from_json, validate_ratings
@@ -42,7 +41,7 @@ _IN_PROGRESS = ParticipantStatus.IN_PROGRESS.value
 
 
 def try_sign_up(
-    connection: Connection, slug: str, sign_up: sessions.SignUp, now: datetime
+    connection: lane_repo.LaneConnection, slug: str, sign_up: sessions.SignUp, now: datetime
 ) -> sessions.SessionView | None:
     """Allocate a new worker's session in study ``slug``, or None (nothing to keep)."""
     if sessions.is_mturk_preview(sign_up):
@@ -86,7 +85,7 @@ def try_sign_up(
 
 
 def try_store_new_answer(
-    connection: Connection, token: str, trial_id: int, answer_in: sessions.AnswerIn,
+    connection: lane_repo.LaneConnection, token: str, trial_id: int, answer_in: sessions.AnswerIn,
     now: datetime,
 ) -> lane_repo.AfterCommit[sessions.AnswerOutcome] | None:
     """Store a first answer to ``trial_id`` and return its outcome, or None (nothing to keep).
@@ -142,7 +141,7 @@ def _items(stored: str) -> tuple[Item, ...]:
 
 
 def try_complete(
-    connection: Connection, token: str, now: datetime
+    connection: lane_repo.LaneConnection, token: str, now: datetime
 ) -> lane_repo.AfterCommit[sessions.Completion] | None:
     """Complete a session whose trials are all answered, or None (nothing to keep); the
     completion holds once the commit has confirmed that the session was still in progress."""

@@ -45,9 +45,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.sessionmaker = make_sessionmaker(engine)
         bootstrap_admin(app.state.sessionmaker, settings)
         if settings.participant_lane:
-            app.state.participant_lane = LaneDatabase(
-                engine, pg_on_loop=settings.participant_lane_on_loop
-            )
+            app.state.participant_lane = LaneDatabase(engine)
         jobs = start_jobs(app.state, settings)  # the job system, and its embedded worker
         warming = _Warming(app.state.sessionmaker) if settings.warm_stimuli else None
         app.state.stimulus_warming = warming
@@ -65,7 +63,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             jobs.stop()
             lane = getattr(app.state, "participant_lane", None)
             if lane is not None:
-                lane.close()
+                await lane.aclose()
             engine.dispose()
 
     app = _DemeanorApp(

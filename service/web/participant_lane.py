@@ -32,11 +32,10 @@ share one transaction, each in a savepoint of its own, committed at the start of
 waits for the disk, and one wait then serves every answer, sign-up and completion that arrived
 together. Their responses are sent only after that commit; a unit that fails rolls back its
 savepoint alone and is handed on, and a failed commit hands on every unit of the batch, having
-written nothing. On PostgreSQL the units of work run on connections kept in psycopg's pipeline
-mode, so that statements sent before any result is read share one round trip
-(``service.db.repositories.lane``): an answer is two round trips instead of five. They run on
-the event loop when the database is on this machine (a round trip is cheaper than a hop to a
-thread), in a few worker threads of the lane's when it is elsewhere (``LaneDatabase``).
+written nothing. On PostgreSQL each unit of work runs on the event loop on one of the lane's
+asyncpg connections (``service.db.awaiting``): every round trip, every wait for a row lock and
+the commit's wait for the WAL suspend that unit alone, and the loop serves the process' other
+requests meanwhile, whether the database is on this machine or another.
 """
 
 from __future__ import annotations
@@ -45,13 +44,10 @@ import asyncio
 import logging
 import re
 import sqlite3
-import threading
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar, overload
 
-import anyio
-import anyio.to_thread
 import orjson
 from pydantic import BaseModel, ValidationError
 from sqlalchemy import Engine
@@ -59,9 +55,11 @@ from sqlalchemy.engine import Connection
 from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from service.db.awaiting import AwaitingConnection, connect_awaiting, run_awaiting
 from service.db.base import utcnow
 from service.db.engine import sqlite_write_lock
 from service.db.repositories import lane as lane_repo
+from service.db.repositories.lane import LaneConnection
 from service.errors import DemeanorError
 from service.studies import lane as lane_cases
 from service.studies import sessions, stimuli
@@ -83,17 +81,11 @@ _COMPLETE_PATH = re.compile(r"/api/v1/sessions/([^/]+)/complete")
 _STIMULUS_PATH = re.compile(r"/api/v1/stimuli/([0-9]{1,10})\.json")
 _BUNDLE_PATH = re.compile(r"/api/v1/sessions/([^/]+)/stimuli\.json")
 _MAX_ID = 2**31 - 1
-# How many of a process' lane units of work run at once on PostgreSQL (see LaneDatabase), each
-# on a connection of the lane's own, which the engine's pool holds beside the routes' share.
-LANE_THREADS = LANE_CONNECTIONS
-# PostgreSQL: how long a lane unit of work may wait for a row lock before the request goes to
-# the reference path instead: in a worker thread, and (much shorter) on the event loop, which
-# every other request of the process waits for meanwhile.
+# PostgreSQL: how many connections of its own the lane opens per process (at most this many of
+# its units of work run at once; more wait for one), and how long a unit of work waits for a
+# row lock before the request goes to the reference path instead.
+LANE_POSTGRES_CONNECTIONS = LANE_CONNECTIONS
 _PG_LOCK_TIMEOUT = "2s"
-_PG_LOCK_TIMEOUT_ON_LOOP = "100ms"
-# A PostgreSQL host this close (loopback, or a Unix socket: no host) answers a round trip in
-# tens of microseconds, less than a hop to a worker thread and back costs.
-_LOCAL_HOSTS = frozenset({"", "localhost", "127.0.0.1", "::1"})
 
 
 @dataclass(eq=False)
@@ -112,37 +104,33 @@ class _SqliteBatch:
 class LaneDatabase:
     """The lane's connections (opened on first use, replaced after an error), and counters.
 
-    SQLite: one unit of work at a time on the event loop (no pool checkout, no pre-ping per
-    request); it never waits for a lock, and the writing ones of one turn of the loop are
-    committed together (module docstring). PostgreSQL on another machine: every round trip
-    (and a commit's wait for the WAL to reach the disk) would hold up every other request of
-    the process on the loop; there the units of work run in up to ``LANE_THREADS`` worker
-    threads, each on an idle connection of the lane's, so commits overlap and the database
-    groups them. PostgreSQL on this machine (``pg_on_loop=None`` decides by the URL's host:
-    loopback or a Unix socket): a round trip costs less than the two thread hops, so the
-    units run on the loop like SQLite's reads, with a short lock timeout (a unit that would
-    wait longer is handed on). Two app processes on one local PostgreSQL served 69-81
-    participants/s that way against 49-67 in threads, at 8-9 ms of app CPU per participant
-    against 12-15 (BENCHMARKS.md).
+    SQLite: one unit of work at a time on the event loop, on one connection of the engine's (no
+    pool checkout, no pre-ping per request); it never waits for a lock, and the writing ones of
+    one turn of the loop are committed together (module docstring). PostgreSQL: up to
+    ``LANE_POSTGRES_CONNECTIONS`` units of work at once, each on an idle asyncpg connection of
+    the lane's own (``service.db.awaiting``), suspended while the database answers, so that
+    commits overlap and the database groups them. Before, the units of work ran synchronously
+    on the loop (a local database) or in worker threads (elsewhere): at the same throughput,
+    a lock wait then stalled the whole process, or every request paid two thread hops
+    (BENCHMARKS.md).
 
     ``served`` counts the requests the lane answered by route, ``handed_on`` those it passed to
     the reference routes.
     """
 
-    def __init__(self, engine: Engine, *, pg_on_loop: bool | None = None) -> None:
+    def __init__(self, engine: Engine) -> None:
         self.engine = engine
         self.database_url = str(engine.url)
         sqlite = engine.dialect.name == "sqlite"
-        if pg_on_loop is None:
-            pg_on_loop = (engine.url.host or "") in _LOCAL_HOSTS
-        self.on_loop = sqlite or pg_on_loop
         self._write_lock = sqlite_write_lock(engine) if sqlite else None
+        # SQLite: the idle connection (one, as units of work run one at a time).
         self._idle: list[Connection] = []
-        # PostgreSQL: each connection's psycopg pipeline block (its context manager), entered
-        # at _take, by id(connection).
-        self._pipelines: dict[int, Any] = {}
-        self._idle_lock = threading.Lock()
-        self._limiter: anyio.CapacityLimiter | None = None
+        # PostgreSQL: the idle asyncpg connections, and how many may be in use (per loop).
+        self._awaiting = engine.dialect.name == "postgresql"
+        self._idle_awaiting: list[AwaitingConnection] = []
+        self._slots: asyncio.Semaphore | None = None
+        self._slots_loop: asyncio.AbstractEventLoop | None = None
+        self._closing: set[asyncio.Task[None]] = set()
         self._batch: _SqliteBatch | None = None
         # SQLite: how many batches were committed and how many units of work they carried.
         self.batches_committed = 0
@@ -152,60 +140,87 @@ class LaneDatabase:
 
     @overload
     async def run(
-        self, work: Callable[[Connection], lane_repo.AfterCommit[T] | None], *, write: bool
+        self, work: Callable[[LaneConnection], lane_repo.AfterCommit[T] | None], *, write: bool
     ) -> T | None: ...
 
     @overload
-    async def run(self, work: Callable[[Connection], T | None], *, write: bool) -> T | None: ...
+    async def run(
+        self, work: Callable[[LaneConnection], T | None], *, write: bool
+    ) -> T | None: ...
 
-    async def run(self, work: Callable[[Connection], Any], *, write: bool) -> Any:
+    async def run(self, work: Callable[[LaneConnection], Any], *, write: bool) -> Any:
         """``work`` in one unit of work: committed when it returns a result, rolled back when
         it returns None or raises (then None: hand the request on). A result ``AfterCommit``
         is kept only if it is ``confirmed()`` (once the commit has returned; on SQLite, where
-        its statements have run already, before)."""
-        if write and self._write_lock is not None:  # SQLite
+        its statements have run already, before). On PostgreSQL a reading unit of work
+        (``write=False``: one statement) runs without a transaction of its own."""
+        if self._awaiting:
+            return await self._awaiting_unit(work, write)
+        if write:
             return await self._in_batch(work)
-        if self.on_loop:
-            return self._unit(work)
-        if self._limiter is None:
-            self._limiter = anyio.CapacityLimiter(LANE_THREADS)
-        return await anyio.to_thread.run_sync(self._unit, work, limiter=self._limiter)
+        return self._unit(work)
 
-    def _unit(self, work: Callable[[Connection], Any]) -> Any:
-        # PostgreSQL's units of work, and SQLite's reads. The transaction is the driver's own
-        # (BEGIN, COMMIT or ROLLBACK on the DBAPI connection): SQLAlchemy's begin and commit,
-        # with their events, cost a tenth of an answer.
+    def _unit(self, work: Callable[[LaneConnection], Any]) -> Any:
+        # SQLite's reads. The transaction is the driver's own (BEGIN, COMMIT or ROLLBACK on the
+        # DBAPI connection): SQLAlchemy's begin and commit, with their events, cost a tenth of
+        # an answer.
         try:
             connection = self._take()
         except Exception:  # the database is unreachable: the reference path says so
             _log.debug("participant lane: no connection", exc_info=True)
             return None
         raw: Any = connection.connection.dbapi_connection
-        try:
-            outcome = work(connection)
-            if outcome is None:
-                raw.rollback()
-                result = None
-            else:
-                raw.commit()
-                if isinstance(outcome, lane_repo.AfterCommit):
-                    result = outcome.value if outcome.confirmed() else None
-                else:
-                    result = outcome
-        except DemeanorError:
-            result = None  # an expected error: the reference path answers it
-            try:
-                raw.rollback()
-            except Exception:  # the connection broke meanwhile: drop it, not the request
-                _log.debug("participant lane: rollback failed", exc_info=True)
-                self._discard(connection)
-                return None
-        except Exception:
-            _log.debug("participant lane: request handed on after an error", exc_info=True)
+        result, usable = _finish_unit(work, connection, raw.commit, raw.rollback)
+        if usable:
+            self._give(connection)
+        else:
             self._discard(connection)
-            return None
-        self._give(connection)
         return result
+
+    async def _awaiting_unit(self, work: Callable[[LaneConnection], Any], write: bool) -> Any:
+        """PostgreSQL: ``work`` on an idle asyncpg connection, in a greenlet (see
+        ``service.db.awaiting``), in a transaction if it writes; None to hand the request
+        on."""
+        slots = self._slots_of_this_loop()
+        await slots.acquire()
+        try:
+            connection = (self._idle_awaiting.pop() if self._idle_awaiting
+                          else await connect_awaiting(self.engine, lock_timeout=_PG_LOCK_TIMEOUT))
+        except Exception:  # the database is unreachable: the reference path says so
+            slots.release()
+            _log.debug("participant lane: no connection", exc_info=True)
+            return None
+
+        def unit() -> tuple[Any, bool]:
+            if write:
+                connection.begin()
+            return _finish_unit(work, connection, connection.commit, connection.rollback)
+
+        result, usable = None, False
+        try:
+            result, usable = await run_awaiting(unit)
+        except Exception:  # BEGIN failed: the connection broke
+            _log.debug("participant lane: request handed on after an error", exc_info=True)
+        finally:  # also when the request is cancelled meanwhile
+            slots.release()
+            if usable:
+                self._idle_awaiting.append(connection)
+            else:
+                self._close_later(connection)
+        return result
+
+    def _slots_of_this_loop(self) -> asyncio.Semaphore:
+        # One semaphore per event loop (a test may run each unit of work in a loop of its own).
+        loop = asyncio.get_running_loop()
+        if self._slots is None or self._slots_loop is not loop:
+            self._slots = asyncio.Semaphore(LANE_POSTGRES_CONNECTIONS)
+            self._slots_loop = loop
+        return self._slots
+
+    def _close_later(self, connection: AwaitingConnection) -> None:
+        task = asyncio.get_running_loop().create_task(connection.aclose())
+        self._closing.add(task)  # held until done: the loop keeps only weak references
+        task.add_done_callback(self._closing.discard)
 
     async def _in_batch(self, work: Callable[[Connection], Any]) -> Any:
         """SQLite: ``work`` in a savepoint of the open batch (opened here if none is), its
@@ -310,60 +325,70 @@ class LaneDatabase:
             batch.committed.set_result(committed)
 
     def _take(self) -> Connection:
-        with self._idle_lock:
-            if self._idle:
-                return self._idle.pop()
+        if self._idle:
+            return self._idle.pop()
         connection = self.engine.connect()
         try:
-            if connection.dialect.name == "sqlite":
-                connection.exec_driver_sql("PRAGMA busy_timeout=0")  # never wait on the loop
-            elif connection.dialect.name == "postgresql":
-                timeout = _PG_LOCK_TIMEOUT_ON_LOOP if self.on_loop else _PG_LOCK_TIMEOUT
-                connection.exec_driver_sql(f"SET lock_timeout = '{timeout}'")
+            connection.exec_driver_sql("PRAGMA busy_timeout=0")  # never wait on the loop
             connection.commit()
-            if connection.dialect.name == "postgresql":
-                # For the connection's life (left in close and _discard): each statement is
-                # sent at once and its result awaited only when read (module docstring).
-                raw: Any = connection.connection.dbapi_connection
-                pipeline = raw.pipeline()
-                pipeline.__enter__()
-                with self._idle_lock:
-                    self._pipelines[id(connection)] = pipeline
         except BaseException:
             connection.close()
             raise
         return connection
 
     def _give(self, connection: Connection) -> None:
-        with self._idle_lock:
-            self._idle.append(connection)
+        self._idle.append(connection)
 
     def _discard(self, connection: Connection) -> None:
         """Drop a connection after an error (rolling back whatever it began)."""
-        with self._idle_lock:
-            self._pipelines.pop(id(connection), None)  # closed with its connection
         try:
             connection.invalidate()
             connection.close()
         except Exception:  # already broken: nothing more to release
             _log.debug("closing the lane's broken connection failed", exc_info=True)
 
-    def close(self) -> None:
+    async def aclose(self) -> None:
+        """Commit a batch that is due, close every idle connection, and wait for those being
+        closed after an error."""
         if self._batch is not None:  # its commit was due at the loop's next turn: now
             self._commit_batch(self._batch)
-        with self._idle_lock:
-            idle, self._idle = self._idle, []
-            pipelines, self._pipelines = self._pipelines, {}
+        idle, self._idle = self._idle, []
         for connection in idle:
-            pipeline = pipelines.pop(id(connection), None)
-            if pipeline is not None:
-                try:  # back to ordinary mode, so that the pool can reset the connection
-                    pipeline.__exit__(None, None, None)
-                except Exception:
-                    _log.debug("leaving the lane's pipeline failed", exc_info=True)
-                    self._discard(connection)
-                    continue
             connection.close()
+        awaiting, self._idle_awaiting = self._idle_awaiting, []
+        for each in awaiting:
+            await each.aclose()
+        if self._closing:
+            await asyncio.gather(*self._closing)
+
+
+def _finish_unit(
+    work: Callable[[LaneConnection], Any],
+    connection: LaneConnection,
+    commit: Callable[[], None],
+    rollback: Callable[[], None],
+) -> tuple[Any, bool]:
+    """Run ``work`` on ``connection`` and end its transaction: (the result to answer with or
+    None to hand the request on, whether the connection can be used again)."""
+    try:
+        outcome = work(connection)
+        if outcome is None:
+            rollback()
+            return None, True
+        commit()
+        if isinstance(outcome, lane_repo.AfterCommit):
+            return (outcome.value if outcome.confirmed() else None), True
+        return outcome, True
+    except DemeanorError:  # an expected error: the reference path answers it
+        try:
+            rollback()
+        except Exception:  # the connection broke meanwhile: drop it, not the request
+            _log.debug("participant lane: rollback failed", exc_info=True)
+            return None, False
+        return None, True
+    except Exception:
+        _log.debug("participant lane: request handed on after an error", exc_info=True)
+        return None, False
 
 
 class ParticipantLane:

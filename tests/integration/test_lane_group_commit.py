@@ -65,7 +65,7 @@ def database(client: TestClient) -> Iterator[LaneDatabase]:
     try:
         yield lane
     finally:
-        lane.close()
+        asyncio.run(lane.aclose())
 
 
 def _store(participant: dict[str, Any], trial: dict[str, Any], watched_ms: int) -> Any:

@@ -19,7 +19,6 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from psycopg import pq
 from sqlalchemy import select, text, update
 
 from service.config import Settings
@@ -37,11 +36,9 @@ _VOLATILE = {"id", "worker_id", "prolific_session_id", "started_at", "last_activ
              "position"}  # where the attention check falls is random
 
 
-def _client(url: str, folder: Path, *, lane: bool,
-            on_loop: bool | None = None) -> Iterator[TestClient]:
+def _client(url: str, folder: Path, *, lane: bool) -> Iterator[TestClient]:
     settings = Settings(database_url=url, embedded_worker=False, data_dir=folder,
-                        participant_lane=lane, warm_stimuli=False,
-                        participant_lane_on_loop=on_loop)
+                        participant_lane=lane, warm_stimuli=False)
     with TestClient(create_app(settings)) as client:
         yield client
 
@@ -236,49 +233,66 @@ def test_every_request_the_lane_does_not_serve_gets_the_reference_answer(
 
 
 def test_a_lock_held_elsewhere_never_blocks_the_loop_and_the_answer_is_stored(
-    lane: TestClient, slug: str, database_kind: str, migrated_url: str, tmp_path: Path
+    lane: TestClient, slug: str, database_kind: str
 ) -> None:
-    """SQLite, and PostgreSQL on this machine: the lane (on the loop) hands the answer on (at
-    once, or after its short lock timeout) and the reference path waits for the lock in a
-    thread. PostgreSQL elsewhere (the lane in worker threads): the lane's own thread waits for
-    the row lock."""
-    _answer_while_locked(lane, slug, database_kind, "LOCK", handed=1)
-    if database_kind == "postgres":
-        for threaded in _client(migrated_url, tmp_path / "threads", lane=True, on_loop=False):
-            assert not threaded.app.state.participant_lane.on_loop  # type: ignore[attr-defined]
-            _answer_while_locked(threaded, slug, database_kind, "LOCK-T", handed=0)
-
-
-def _answer_while_locked(lane: TestClient, slug: str, database_kind: str, worker: str,
-                         handed: int) -> None:
-    token = _sign_up(lane, slug, worker).json()["token"]
+    """SQLite: the lane never waits for the write lock; it hands the answer on at once and the
+    reference path waits for the lock in a worker thread. PostgreSQL: the lane's unit of work
+    waits for the row lock itself, suspended, while the event loop answers other requests (a
+    health check completes while the answer is still waiting); then the lane stores it."""
+    token = _sign_up(lane, slug, "LOCK").json()["token"]
     trial = lane.get(f"/api/v1/sessions/{token}").json()["trials"][0]
     app_state = lane.app.state  # type: ignore[attr-defined]
-    held = threading.Event()
+    held, release = threading.Event(), threading.Event()
 
     def hold_the_lock() -> None:
         # SQLite: this process' write lock; PostgreSQL: the participant's row.
         with session_scope(app_state.sessionmaker) as db:
             if database_kind == "postgres":
-                db.execute(select(Participant).where(Participant.worker_id == worker)
+                db.execute(select(Participant).where(Participant.worker_id == "LOCK")
                            .with_for_update())
             held.set()
-            time.sleep(0.5)
+            release.wait(20)
 
     holder = threading.Thread(target=hold_the_lock)
     holder.start()
     assert held.wait(10)
     _, handed_before = _counts(lane)
-    started = time.monotonic()
-    response = _answer(lane, token, trial)
-    holder.join(10)
+    answered: list[Any] = []
+    answering = threading.Thread(target=lambda: answered.append(_answer(lane, token, trial)))
+    answering.start()
+    try:
+        if database_kind == "postgres":
+            _wait_for_a_lock_wait(app_state)
+            # The loop is free: this request is answered while the answer waits for the lock.
+            assert lane.get("/healthz").status_code == 200
+            assert answering.is_alive() and not answered
+        else:
+            time.sleep(0.3)  # the reference path is now waiting for the write lock
+    finally:
+        release.set()
+        holder.join(10)
+        answering.join(20)
+    (response,) = answered
     assert response.status_code == 201, response.text
-    # The reference path waited for the lock in a worker thread, then stored the answer.
-    assert time.monotonic() - started >= 0.3
     _, handed_after = _counts(lane)
+    handed = 1 if database_kind == "sqlite" else 0
     assert handed_after["answer"] == handed_before["answer"] + handed
     with app_state.sessionmaker() as db:
         assert db.scalars(select(Answer).where(Answer.trial_id == trial["id"])).one()
+
+
+def _wait_for_a_lock_wait(app_state: Any) -> None:
+    """Return once some backend of this database waits for a lock (the lane's unit of work)."""
+    for _ in range(200):
+        with app_state.sessionmaker() as db:
+            waiting = db.execute(text(
+                "SELECT count(*) FROM pg_locks l JOIN pg_stat_activity a ON a.pid = l.pid "
+                "WHERE NOT l.granted AND a.datname = current_database()"
+            )).scalar_one()
+        if waiting:
+            return
+        time.sleep(0.05)
+    raise AssertionError("no backend started waiting for the participant's row lock")
 
 
 def test_sign_ups_and_completions_off_the_common_case_are_the_references(
@@ -403,18 +417,14 @@ def test_writes_confirmed_after_the_commit_are_kept_only_when_confirmed(
     app_state = lane.app.state  # type: ignore[attr-defined]
     with app_state.sessionmaker() as db:
         participant = db.scalars(select(Participant).where(Participant.worker_id == "RACE")).one()
-    # PostgreSQL: the lane on the loop (a local database) and in worker threads (elsewhere).
-    modes = [None] if database_kind == "sqlite" else [True, False]
-    for index, pg_on_loop in enumerate(modes):
-        trial = trials[index]
-        database = LaneDatabase(app_state.engine, pg_on_loop=pg_on_loop)
-        _store_twice(database, trial, participant.id, database_kind)
-        with app_state.sessionmaker() as db:
-            stored = db.scalars(select(Answer).where(Answer.trial_id == trial["id"])).all()
-        assert [answer.watched_ms for answer in stored] == [1111]
-    # The units of work left their connections usable: the API still answers the next trial.
+    trial = trials[0]
+    _store_twice(LaneDatabase(app_state.engine), trial, participant.id, database_kind)
+    with app_state.sessionmaker() as db:
+        stored = db.scalars(select(Answer).where(Answer.trial_id == trial["id"])).all()
+    assert [answer.watched_ms for answer in stored] == [1111]
+    # The units of work left the database usable: the API still answers the next trial.
     follow_up = lane.get(f"/api/v1/sessions/{token}").json()
-    assert follow_up["next_trial_index"] == len(modes)
+    assert follow_up["next_trial_index"] == 1
 
 
 def _store_twice(database: Any, trial: dict[str, Any], participant_id: int,
@@ -422,32 +432,33 @@ def _store_twice(database: Any, trial: dict[str, Any], participant_id: int,
     from service.db.repositories import lane as lane_repo
     from service.studies import sessions
 
-    raw: Any = None
-    try:
-        def store(watched_ms: int) -> Any:
-            answer_in = sessions.AnswerIn(ratings=dict(RATINGS), watched_ms=watched_ms)
-            values = sessions.answer_values(
-                trial["id"], trial["kind"], None, participant_id, dict(RATINGS), answer_in,
-                datetime.now(UTC),
-            )
-            return asyncio.run(database.run(
-                lambda c: lane_repo.AfterCommit(watched_ms, lane_repo.store_new_answer(c, values)),
-                write=True,
-            ))
+    async def store(watched_ms: int) -> Any:
+        answer_in = sessions.AnswerIn(ratings=dict(RATINGS), watched_ms=watched_ms)
+        values = sessions.answer_values(
+            trial["id"], trial["kind"], None, participant_id, dict(RATINGS), answer_in,
+            datetime.now(UTC),
+        )
+        return await database.run(
+            lambda c: lane_repo.AfterCommit(watched_ms, lane_repo.store_new_answer(c, values)),
+            write=True,
+        )
 
-        assert store(1111) == 1111
-        assert store(2222) is None
-        if database_kind == "postgres":
-            # The lane's connection stays in pipeline mode between units of work.
-            (connection,) = database._idle
-            raw = connection.connection.dbapi_connection
-            assert raw.pgconn.pipeline_status == pq.PipelineStatus.ON
-    finally:
-        database.close()
+    async def both() -> Any:
+        try:
+            assert await store(1111) == 1111
+            assert await store(2222) is None
+            if database_kind != "postgres":
+                return None
+            # The lane's own connection, idle between units of work, outside any transaction.
+            (connection,) = database._idle_awaiting
+            assert not connection.raw.is_in_transaction()
+            return connection.raw
+        finally:
+            await database.aclose()
+
+    raw = asyncio.run(both())
     if raw is not None:
-        # Closing the lane gives its pool ordinary connections back (reset with a rollback).
-        assert raw.pgconn.pipeline_status == pq.PipelineStatus.OFF
-
+        assert raw.is_closed()  # closing the lane closed its connections
 
 
 def test_a_connection_that_breaks_before_an_expected_error_is_dropped_not_kept(
@@ -461,19 +472,31 @@ def test_a_connection_that_breaks_before_an_expected_error_is_dropped_not_kept(
 
     app_state = lane.app.state  # type: ignore[attr-defined]
     database = LaneDatabase(app_state.engine)
-    try:
-        def break_then_fail(connection: Any) -> Any:
-            raw = connection.connection.dbapi_connection
-            raw.close()  # as a server restart or a killed backend would leave it
-            raise Unprocessable("an expected error after the connection broke")
+    postgres = database_kind == "postgres"
 
-        assert asyncio.run(database.run(break_then_fail, write=True)) is None
-        assert database._idle == []  # the broken connection was not given back
+    def break_then_fail(connection: Any) -> Any:
+        if postgres:  # the lane's backend is killed, as a server restart would leave it
+            with session_scope(app_state.sessionmaker) as db:
+                db.execute(text("SELECT pg_terminate_backend(:pid)"),
+                           {"pid": connection.backend_pid})
+        else:
+            connection.connection.dbapi_connection.close()
+        raise Unprocessable("an expected error after the connection broke")
 
-        def select_one(connection: Any) -> Any:
-            return connection.connection.dbapi_connection.execute("SELECT 1").fetchone()[0]
+    def select_one(connection: Any) -> Any:
+        raw = connection if postgres else connection.connection.dbapi_connection
+        return raw.execute("SELECT 1").fetchone()[0]
 
-        assert asyncio.run(database.run(select_one, write=False)) == 1
-        assert len(database._idle) == 1
-    finally:
-        database.close()
+    def idle() -> list[Any]:
+        return database._idle_awaiting if postgres else database._idle
+
+    async def scenario() -> None:
+        try:
+            assert await database.run(break_then_fail, write=True) is None
+            assert idle() == []  # the broken connection was not given back
+            assert await database.run(select_one, write=False) == 1
+            assert len(idle()) == 1
+        finally:
+            await database.aclose()
+
+    asyncio.run(scenario())

@@ -7,15 +7,11 @@ whose transaction SQLAlchemy began (so the SQLite write lock and its hooks still
 go through the columns' own type processors, so the rows are exactly what the ORM writes and
 reads (tested side by side in tests/test_participant_lane.py).
 
-On PostgreSQL the lane's connections are in psycopg's pipeline mode
-(``service.web.participant_lane``): a statement is sent at once but its result is awaited only
-when read, so statements executed before any of them is read travel in one round trip, and
-statements never read before the commit travel with it. A round trip costs the server about
-0.1 ms of CPU here whatever it carries (BENCHMARKS.md), so these functions send first and read
-last: the sign-up's four lookups are one round trip (``sign_up_facts``), and an answer's writes
-(``store_new_answer``) and a completion's (``mark_completed``) go with the commit, their
-outcome read after it (``AfterCommit``). On SQLite every statement runs when executed; the
-order of reads is the same.
+On PostgreSQL the lane's connections are asyncpg's, driven from these plain functions
+(``service.db.awaiting``: each statement suspends the unit of work, not the event loop); each
+statement is one round trip, so these functions send as few as the rules allow: a sign-up reads
+its four facts, an answer its context in one joined query. On SQLite every statement runs when
+executed, on a local file. Both drivers return JSON columns as text, parsed here.
 """
 
 from __future__ import annotations
@@ -30,12 +26,14 @@ from typing import Any, Generic, TypeVar
 import orjson
 from sqlalchemy.engine import Connection
 
+from service.db.awaiting import AwaitingConnection
 from service.db.base import UtcDateTime
 
 __all__ = [
     "AfterCommit",
     "AnswerContext",
     "CompletionContext",
+    "LaneConnection",
     "SignUpFacts",
     "StudyRow",
     "add_participant",
@@ -51,6 +49,10 @@ __all__ = [
 ]
 
 T = TypeVar("T")
+# What the lane's units of work run on: a SQLite connection of the engine's, or a PostgreSQL
+# asyncpg connection used from a greenlet. Both have the engine's ``dialect`` and DBAPI-style
+# cursors.
+LaneConnection = Connection | AwaitingConnection
 
 _ANSWER_CONTEXT = """
 SELECT p.id, p.status, s.status, {items_text}, t.id, t.kind, t.attention_expected, a.id,
@@ -71,6 +73,20 @@ INSERT INTO answer (trial_id, participant_id, ratings, watched_ms, dropped_frame
                     client_shown_at, client_answered_at, attention_passed, received_at)
 VALUES (:trial_id, :participant_id, {ratings}, :watched_ms, :dropped_frames,
         :client_shown_at, :client_answered_at, :attention_passed, :received_at)
+ON CONFLICT (trial_id) DO NOTHING
+RETURNING id
+"""
+# PostgreSQL: both in one statement (one round trip), the update first still: the insert reads
+# the updated row, so it runs after the update has locked it.
+_TOUCH_AND_INSERT_ANSWER = """
+WITH touched AS (
+    UPDATE participant SET last_active_at = :received_at WHERE id = :participant_id RETURNING id
+)
+INSERT INTO answer (trial_id, participant_id, ratings, watched_ms, dropped_frames,
+                    client_shown_at, client_answered_at, attention_passed, received_at)
+SELECT :trial_id, touched.id, {ratings}, :watched_ms, :dropped_frames,
+       :client_shown_at, :client_answered_at, :attention_passed, :received_at
+FROM touched
 ON CONFLICT (trial_id) DO NOTHING
 RETURNING id
 """
@@ -157,8 +173,9 @@ _NAMED = re.compile(r"(?<![:\w]):(\w+)")
 _statements: dict[tuple[str, str], str] = {}
 
 
-def _sql(connection: Connection, text: str) -> str:
-    """``text`` in the driver's parameter style: sqlite3 takes ``:name``, psycopg ``%(name)s``."""
+def _sql(connection: LaneConnection, text: str) -> str:
+    """``text`` in the driver's parameter style: sqlite3 takes ``:name``; on PostgreSQL
+    ``%(name)s``, which ``service.db.awaiting`` numbers for asyncpg."""
     dialect = connection.dialect.name
     found = _statements.get((dialect, text))
     if found is None:
@@ -170,7 +187,7 @@ def _sql(connection: Connection, text: str) -> str:
         )
         found = found.replace("{for_update}", " FOR UPDATE" if postgres else "")
         # The study's items as their stored text on both databases: the caller parses each
-        # distinct text once (psycopg would parse the JSON of every answer's row).
+        # distinct text once.
         found = found.replace("{items_text}", "CAST(s.items AS TEXT)" if postgres else "s.items")
         if dialect != "sqlite":
             found = _NAMED.sub(r"%(\1)s", found)
@@ -178,28 +195,28 @@ def _sql(connection: Connection, text: str) -> str:
     return found
 
 
-def _cursor(connection: Connection) -> Any:
+def _cursor(connection: LaneConnection) -> Any:
+    if isinstance(connection, AwaitingConnection):
+        return connection.cursor()
     return connection.connection.dbapi_connection.cursor()  # type: ignore[union-attr]
 
 
-def _execute(connection: Connection, text: str, params: dict[str, Any]) -> Any:
+def _execute(connection: LaneConnection, text: str, params: dict[str, Any]) -> Any:
     cursor = _cursor(connection)
     cursor.execute(_sql(connection, text), params)
     return cursor
 
 
-def _json(connection: Connection, value: Any) -> Any:
-    # SQLite keeps JSON as text; psycopg hands back parsed values.
-    if value is None or connection.dialect.name != "sqlite":
-        return value
-    return orjson.loads(value)
+def _json(value: Any) -> Any:
+    # Both SQLite and asyncpg (service.db.awaiting) hand JSON columns back as their text.
+    return None if value is None else orjson.loads(value)
 
 
 _datetime = UtcDateTime()
 _datetime_processors: dict[str, tuple[Any, Any]] = {}
 
 
-def _datetime_processor(connection: Connection, index: int) -> Any:
+def _datetime_processor(connection: LaneConnection, index: int) -> Any:
     # The dialect's own DateTime conversion (SQLite keeps text) wrapped by UtcDateTime's,
     # exactly as the ORM applies them; built once per dialect.
     dialect = connection.dialect
@@ -211,12 +228,12 @@ def _datetime_processor(connection: Connection, index: int) -> Any:
     return found[index]
 
 
-def _bind_datetime(connection: Connection, value: datetime | None) -> Any:
+def _bind_datetime(connection: LaneConnection, value: datetime | None) -> Any:
     process = _datetime_processor(connection, 0)
     return value if process is None or value is None else process(value)
 
 
-def _result_datetime(connection: Connection, value: Any) -> datetime | None:
+def _result_datetime(connection: LaneConnection, value: Any) -> datetime | None:
     process = _datetime_processor(connection, 1)
     return value if process is None else process(value)
 
@@ -239,7 +256,7 @@ class AnswerContext:
 
 
 def answer_context(
-    connection: Connection, token_hash: str, trial_id: int
+    connection: LaneConnection, token_hash: str, trial_id: int
 ) -> AnswerContext | None:
     """The token's participant, study and trial ``trial_id`` with its progress; None if unknown."""
     row = _execute(
@@ -254,14 +271,14 @@ def answer_context(
         items=str(row[3]),
         trial_id=None if row[4] is None else int(row[4]),
         trial_kind=row[5],
-        attention_expected=_json(connection, row[6]),
+        attention_expected=_json(row[6]),
         answered_already=row[7] is not None,
         answered=int(row[9]),
         total=int(row[8]),
     )
 
 
-def store_new_answer(connection: Connection, values: dict[str, Any]) -> Callable[[], bool]:
+def store_new_answer(connection: LaneConnection, values: dict[str, Any]) -> Callable[[], bool]:
     """Mark the participant active and insert the answer; returns ``inserted``, to be called
     after the commit: False if the trial had an answer already (a concurrent first answer won).
 
@@ -270,8 +287,10 @@ def store_new_answer(connection: Connection, values: dict[str, Any]) -> Callable
     ``last_active_at`` was written, which the reference path that then answers writes too.
     """
     now = _bind_datetime(connection, values["received_at"])
-    _execute(connection, _TOUCH_PARTICIPANT,
-             {"now": now, "participant_id": values["participant_id"]})
+    postgres = connection.dialect.name == "postgresql"
+    if not postgres:
+        _execute(connection, _TOUCH_PARTICIPANT,
+                 {"now": now, "participant_id": values["participant_id"]})
     params = {
         **values,
         # json.dumps is what SQLAlchemy's JSON type writes on both databases: the same text.
@@ -280,14 +299,15 @@ def store_new_answer(connection: Connection, values: dict[str, Any]) -> Callable
         "client_answered_at": _bind_datetime(connection, values["client_answered_at"]),
         "received_at": now,
     }
-    return _read_later(connection, _execute(connection, _INSERT_ANSWER, params))
+    statement = _TOUCH_AND_INSERT_ANSWER if postgres else _INSERT_ANSWER
+    return _read_later(connection, _execute(connection, statement, params))
 
 
-def _read_later(connection: Connection, cursor: Any) -> Callable[[], bool]:
+def _read_later(connection: LaneConnection, cursor: Any) -> Callable[[], bool]:
     """Whether ``cursor``'s statement returned a row, as a call for after the commit.
 
-    psycopg (pipeline mode) reads the row with the commit's round trip; sqlite3 has stepped
-    the statement already, and its row is read now, before the commit can reset it.
+    sqlite3 has stepped the statement already, and its row is read now, before the commit can
+    reset it; asyncpg's rows arrived with the statement.
     """
     if connection.dialect.name == "sqlite":
         returned = cursor.fetchone() is not None
@@ -305,7 +325,7 @@ class AfterCommit(Generic[T]):
 
 
 def stimulus_cache_key(
-    connection: Connection, stimulus_id: int
+    connection: LaneConnection, stimulus_id: int
 ) -> tuple[str, str, str, str] | None:
     """``(study status, slug, str(study created_at), gait id)`` of a stimulus, None if unknown.
 
@@ -333,7 +353,7 @@ class StudyRow:
     abandon_after_s: int
 
 
-def study_for_sign_up(connection: Connection, slug: str) -> StudyRow | None:
+def study_for_sign_up(connection: LaneConnection, slug: str) -> StudyRow | None:
     """Study ``slug``, its row locked on PostgreSQL until the unit of work ends; None if none."""
     row = _execute(connection, _STUDY, {"slug": slug}).fetchone()
     if row is None:
@@ -341,14 +361,14 @@ def study_for_sign_up(connection: Connection, slug: str) -> StudyRow | None:
     return StudyRow(
         id=int(row[0]), slug=str(row[1]), title=str(row[2]), description=str(row[3]),
         status=str(row[4]), consent_text=str(row[5]), instructions_text=str(row[6]),
-        items=_json(connection, row[7]), attention_checks=_json(connection, row[8]),
+        items=_json(row[7]), attention_checks=_json(row[8]),
         abandon_after_s=int(row[9]),
     )
 
 
 @dataclass(frozen=True)
 class SignUpFacts:
-    """What a sign-up decides on, read in one round trip (see the module docstring)."""
+    """What a sign-up decides on (see the module docstring)."""
 
     # The worker has a session in this study already (a resume).
     has_worker: bool
@@ -361,9 +381,9 @@ class SignUpFacts:
 
 
 def sign_up_facts(
-    connection: Connection, study_id: int, platform: str, worker_id: str, cutoff: datetime
+    connection: LaneConnection, study_id: int, platform: str, worker_id: str, cutoff: datetime
 ) -> SignUpFacts:
-    """The four lookups of a sign-up to study ``study_id``, all sent before any is read."""
+    """The four lookups of a sign-up to study ``study_id``."""
     worker = _execute(connection, _HAS_WORKER,
                       {"study_id": study_id, "platform": platform, "worker_id": worker_id})
     stale = _execute(connection, _HAS_STALE,
@@ -380,7 +400,7 @@ def sign_up_facts(
 
 
 def add_participant(
-    connection: Connection,
+    connection: LaneConnection,
     participant: dict[str, Any],
     token_hash: str,
     trials: list[dict[str, Any]],
@@ -409,7 +429,7 @@ def add_participant(
     return [int(i) for (i,) in ids]
 
 
-def raise_counts(connection: Connection, stimulus_ids: list[int], delta: int) -> None:
+def raise_counts(connection: LaneConnection, stimulus_ids: list[int], delta: int) -> None:
     """Add ``delta`` to ``n_allocated`` of each stimulus, once per occurrence in the list."""
     by_times: dict[int, list[int]] = {}
     for stimulus_id in set(stimulus_ids):
@@ -439,7 +459,7 @@ class CompletionContext:
     answered: int
 
 
-def completion_context(connection: Connection, token_hash: str) -> CompletionContext | None:
+def completion_context(connection: LaneConnection, token_hash: str) -> CompletionContext | None:
     row = _execute(connection, _COMPLETION_CONTEXT, {"token_hash": token_hash}).fetchone()
     if row is None:
         return None
@@ -452,7 +472,7 @@ def completion_context(connection: Connection, token_hash: str) -> CompletionCon
 
 
 def mark_completed(
-    connection: Connection, participant_id: int, now: datetime
+    connection: LaneConnection, participant_id: int, now: datetime
 ) -> Callable[[], bool]:
     """Mark a session in progress completed; returns ``marked``, to be called after the
     commit: False if the session was not in progress any more (nothing was written)."""
@@ -461,7 +481,7 @@ def mark_completed(
 
 
 def session_stimuli(
-    connection: Connection, token_hash: str
+    connection: LaneConnection, token_hash: str
 ) -> tuple[str, str, str, list[tuple[int, str]]] | None:
     """``(study status, slug, str(created_at), [(stimulus id, gait id), ...])`` of a session's
     trials in order; None for an unknown token (or a session without trials)."""
