@@ -109,28 +109,33 @@ def allocation_spread(url: str) -> int:
         engine.dispose()
 
 
-def warm_up(servers: list[LocalServer], participants: int, seed: int) -> None:
+def warm_up(servers: list[LocalServer], participants: int, seed: int,
+            known_clips: dict[str, Any]) -> None:
     """A crowd that is not measured: the servers' start-up work (the stimulus cache's build,
     the classifier's kernels loading in the background, the first queries' plans) and the
-    crowd's own (each clip's features) happen here, not in the first measured run."""
+    crowd's own (decoding each clip and its features) happen here, not in the first measured
+    run. What it learned of the clips goes into ``known_clips``, for the measured crowds."""
     config = CrowdConfig(urls=tuple(s.url for s in servers), study="demo",
                          participants=participants, concurrency=8, seed=seed + 10_000)
     started = time.perf_counter()
     report = asyncio.run(run_crowd(config))
+    known_clips.update(report.clips)
     print(f"warm-up: {report.sessions_completed} participants in "
-          f"{time.perf_counter() - started:.1f} s (not counted)")
+          f"{time.perf_counter() - started:.1f} s (not counted); the crowd knows "
+          f"{len(known_clips)} clips")
 
 
 def run_pair(backend: str, url: str, servers: list[LocalServer], participants: int,
              concurrency: int, seed: int, max_seconds: float, *, baseline: str,
-             psiturk_first: bool) -> dict[str, Any]:
+             psiturk_first: bool, known_clips: dict[str, Any]) -> dict[str, Any]:
     """Demeanor's run and, with ``baseline="measured"``, psiTurk's beside it (in the order
     given), as one row whose ``vs_psiturk`` is the ratio of the two."""
     measured = None
     if baseline == "measured" and psiturk_first:
         measured = psiturk_baseline.measure(backend, participants, concurrency,
                                             max_seconds=max_seconds)
-    row = run_one(backend, url, servers, participants, concurrency, seed, max_seconds)
+    row = run_one(backend, url, servers, participants, concurrency, seed, max_seconds,
+                  known_clips)
     if baseline == "measured" and not psiturk_first:
         measured = psiturk_baseline.measure(backend, participants, concurrency,
                                             max_seconds=max_seconds)
@@ -154,16 +159,18 @@ def run_pair(backend: str, url: str, servers: list[LocalServer], participants: i
 
 
 def run_one(backend: str, url: str, servers: list[LocalServer], participants: int,
-            concurrency: int, seed: int, max_seconds: float) -> dict[str, Any]:
+            concurrency: int, seed: int, max_seconds: float,
+            known_clips: dict[str, Any]) -> dict[str, Any]:
     before, _ = count_answers(url)
     config = CrowdConfig(urls=tuple(s.url for s in servers), study="demo",
                          participants=participants, concurrency=concurrency, seed=seed,
-                         max_seconds=max_seconds)
+                         max_seconds=max_seconds, known_clips=dict(known_clips))
     cpu_before = sum(s.cpu_seconds() for s in servers)
     load_before = os.getloadavg()[0]
     client_before = time.process_time()
     report = asyncio.run(run_crowd(config))
     client_cpu = time.process_time() - client_before
+    known_clips.update(report.clips)
     server_cpu = sum(s.cpu_seconds() for s in servers) - cpu_before
     stored, distinct = count_answers(url, config.run_id)
     summary = report.summary()
@@ -277,14 +284,17 @@ def main(argv: list[str] | None = None) -> int:
                 # The first migrates and seeds the demo study; the second finds it there.
                 servers = [stack.enter_context(LocalServer(url, folder / "a", **quiet))]
                 servers.append(stack.enter_context(LocalServer(url, folder / "b", **quiet)))
+            # The crowd's knowledge of these servers' clips, from one run to the next.
+            known_clips: dict[str, Any] = {}
             if args.warm_up:
-                warm_up(servers, args.warm_up, args.seed)
+                warm_up(servers, args.warm_up, args.seed, known_clips)
             for repeat in range(args.repeats):
                 for participants in args.participants:
                     for concurrency in args.concurrency:
                         row = run_pair(backend, url, servers, participants, concurrency,
                                        args.seed, args.max_seconds, baseline=args.baseline,
-                                       psiturk_first=repeat % 2 == 1)
+                                       psiturk_first=repeat % 2 == 1,
+                                       known_clips=known_clips)
                         row["repeat"] = repeat
                         results.append(row)
                         print_run(row)

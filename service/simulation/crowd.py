@@ -150,6 +150,11 @@ class CrowdConfig:
     # After this many seconds no new participant starts and failed requests are not retried;
     # those in flight finish (each request is still bounded by timeout_s).
     max_seconds: float | None = None
+    # What an earlier crowd learned of these servers' clips (its ``CrowdReport.clips``): clip
+    # URL -> (latent dominance, frames, fps). Their bundles are still downloaded by every
+    # participant, but not decoded again: a benchmark's crowd shares the cores with the servers
+    # it measures, and decoding a bundle cost it more CPU than a participant's requests.
+    known_clips: Mapping[str, tuple[float, int, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.urls:
@@ -185,6 +190,8 @@ class CrowdReport:
     acknowledged: dict[tuple[str, int], dict[str, int]] = field(default_factory=dict)
     # stimulus URL -> the latent dominance the crowd gave that clip.
     dominance: dict[str, float] = field(default_factory=dict)
+    # stimulus URL -> (latent dominance, frames, fps): what CrowdConfig.known_clips takes.
+    clips: dict[str, tuple[float, int, float]] = field(default_factory=dict)
     run_id: str = ""
     stopped_early: bool = False
 
@@ -236,8 +243,10 @@ class _Crowd:
         self.config = config
         self.scale = scale
         self.report = CrowdReport(participants=config.participants)
-        self.dominance: dict[str, float] = {}
-        self.durations: dict[str, tuple[int, float]] = {}
+        self.dominance: dict[str, float] = {u: d for u, (d, _, _) in config.known_clips.items()}
+        self.durations: dict[str, tuple[int, float]] = {
+            u: (n_frames, fps) for u, (_, n_frames, fps) in config.known_clips.items()
+        }
         # Past it no new participant starts and no failed request is retried.
         self.deadline: float | None = None
 
@@ -405,6 +414,7 @@ class _Crowd:
         )
         self.report.seconds = time.perf_counter() - started
         self.report.dominance = dict(self.dominance)
+        self.report.clips = {u: (d, *self.durations[u]) for u, d in self.dominance.items()}
         self.report.run_id = config.run_id
         return self.report
 

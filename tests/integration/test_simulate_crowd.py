@@ -142,6 +142,25 @@ def test_cli_fails_visibly_for_an_unknown_study(
     )
 
 
+def test_a_crowd_told_the_clips_downloads_its_bundles_but_does_not_decode_them(
+    server: LocalServer, crowd: CrowdReport
+) -> None:
+    """``known_clips`` (a benchmark passes what its warm-up learned) is used as given: told a
+    dominance no decoding would give, the crowd answers with it; each participant still
+    downloads its bundle, and clips it was not told of are decoded as usual."""
+    told = {url: (3.0, n_frames, fps) for url, (_, n_frames, fps) in crowd.clips.items()}
+    assert told and set(crowd.clips) == set(crowd.dominance)
+    config = CrowdConfig(urls=(server.url,), study="demo", participants=6, concurrency=3,
+                         seed=4, known_clips=told)
+    report = asyncio.run(run_crowd(config))
+    assert report.failures == {} and report.sessions_completed == 6
+    assert len(report.latencies["stimulus"]) == 6  # one bundle download per participant
+    assert all(report.dominance[url] == 3.0 for url in told)
+    decoded = set(report.dominance) - set(told)
+    assert all(abs(report.dominance[url]) < 3.0 for url in decoded)
+    assert set(report.clips) == set(report.dominance)
+
+
 def test_a_time_bound_stops_the_crowd(server: LocalServer) -> None:
     config = CrowdConfig(urls=(server.url,), study="demo", participants=5, max_seconds=0.0)
     report = asyncio.run(run_crowd(config))
