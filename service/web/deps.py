@@ -106,9 +106,10 @@ MAX_CONCURRENT_SESSIONS = 16
 _POOL_EXTRA = 4
 
 
-# The participant lane's own connections (service.web.participant_lane), held apart from the
-# routes' share of the pool: one on SQLite, one per lane thread on PostgreSQL.
-LANE_CONNECTIONS = 8
+# The participant lane's own connection from the pool on SQLite (service.web.participant_lane),
+# held apart from the routes' share. On PostgreSQL the lane opens asyncpg connections of its own,
+# outside this pool (LANE_POSTGRES_CONNECTIONS there).
+LANE_CONNECTIONS = 1
 
 
 def engine_pool_options() -> dict[str, Any]:

@@ -64,7 +64,6 @@ from service.errors import DemeanorError
 from service.studies import lane as lane_cases
 from service.studies import sessions, stimuli
 from service.studies.tokens import hash_token
-from service.web.deps import LANE_CONNECTIONS
 from service.web.routes.participant_api import answer_ack
 from service.web.routes.stimuli import MAX_STIMULUS_ID, bundle_response, stimulus_response
 from service.web.schemas.participant import AnswerBody, SessionCreate
@@ -81,10 +80,10 @@ _COMPLETE_PATH = re.compile(r"/api/v1/sessions/([^/]+)/complete")
 _STIMULUS_PATH = re.compile(r"/api/v1/stimuli/([0-9]{1,10})\.json")
 _BUNDLE_PATH = re.compile(r"/api/v1/sessions/([^/]+)/stimuli\.json")
 _MAX_ID = 2**31 - 1
-# PostgreSQL: how many connections of its own the lane opens per process (at most this many of
-# its units of work run at once; more wait for one), and how long a unit of work waits for a
-# row lock before the request goes to the reference path instead.
-LANE_POSTGRES_CONNECTIONS = LANE_CONNECTIONS
+# PostgreSQL: how many asyncpg connections of its own the lane opens per process, beside the
+# engine's pool (at most this many of its units of work run at once; more wait for one), and
+# how long a unit of work waits for a row lock before the request goes to the reference path.
+LANE_POSTGRES_CONNECTIONS = 8
 _PG_LOCK_TIMEOUT = "2s"
 
 
