@@ -73,7 +73,9 @@ async def _measure(participants: int, database: LaneDatabase) -> dict[str, Any]:
 
         async def unit(kind: str, work: Callable[[Any], Any]) -> Any:
             before = backend_cpu_s(pid)
-            result = await database.run(work, write=True)
+            # As the lane runs them: an answer and a completion without a transaction of their
+            # own (LaneDatabase.run's one_write), a sign-up and the baseline in one.
+            result = await database.run(work, write=True, one_write=kind in ("answer", "complete"))
             cpu[kind] += backend_cpu_s(pid) - before
             count[kind] += 1
             if result is None:

@@ -139,22 +139,30 @@ class LaneDatabase:
 
     @overload
     async def run(
-        self, work: Callable[[LaneConnection], lane_repo.AfterCommit[T] | None], *, write: bool
+        self, work: Callable[[LaneConnection], lane_repo.AfterCommit[T] | None], *, write: bool,
+        one_write: bool = False,
     ) -> T | None: ...
 
     @overload
     async def run(
-        self, work: Callable[[LaneConnection], T | None], *, write: bool
+        self, work: Callable[[LaneConnection], T | None], *, write: bool, one_write: bool = False
     ) -> T | None: ...
 
-    async def run(self, work: Callable[[LaneConnection], Any], *, write: bool) -> Any:
+    async def run(
+        self, work: Callable[[LaneConnection], Any], *, write: bool, one_write: bool = False
+    ) -> Any:
         """``work`` in one unit of work: committed when it returns a result, rolled back when
         it returns None or raises (then None: hand the request on). A result ``AfterCommit``
         is kept only if it is ``confirmed()`` (once the commit has returned; on SQLite, where
-        its statements have run already, before). On PostgreSQL a reading unit of work
-        (``write=False``: one statement) runs without a transaction of its own."""
+        its statements have run already, before).
+
+        On PostgreSQL a unit of work that only reads (``write=False``), or whose reads are
+        followed by a single writing statement (``one_write=True``: an answer, a completion),
+        runs without a transaction of its own: each statement is atomic, and at PostgreSQL's
+        READ COMMITTED a transaction would give the reads before the write no other snapshot
+        than their own. That saves BEGIN's and COMMIT's two round trips."""
         if self._awaiting:
-            return await self._awaiting_unit(work, write)
+            return await self._awaiting_unit(work, write and not one_write)
         if write:
             return await self._in_batch(work)
         return self._unit(work)
@@ -176,10 +184,11 @@ class LaneDatabase:
             self._discard(connection)
         return result
 
-    async def _awaiting_unit(self, work: Callable[[LaneConnection], Any], write: bool) -> Any:
+    async def _awaiting_unit(
+        self, work: Callable[[LaneConnection], Any], transaction: bool
+    ) -> Any:
         """PostgreSQL: ``work`` on an idle asyncpg connection, in a greenlet (see
-        ``service.db.awaiting``), in a transaction if it writes; None to hand the request
-        on."""
+        ``service.db.awaiting``), in a transaction if asked; None to hand the request on."""
         slots = self._slots_of_this_loop()
         await slots.acquire()
         try:
@@ -191,7 +200,7 @@ class LaneDatabase:
             return None
 
         def unit() -> tuple[Any, bool]:
-            if write:
+            if transaction:
                 connection.begin()
             return _finish_unit(work, connection, connection.commit, connection.rollback)
 
@@ -479,7 +488,7 @@ class ParticipantLane:
         )
         outcome = await database.run(
             lambda c: lane_cases.try_store_new_answer(c, token, trial_id, answer_in, utcnow()),
-            write=True,
+            write=True, one_write=True,
         )
         if outcome is None:
             return None
@@ -487,7 +496,7 @@ class ParticipantLane:
 
     async def _complete(self, database: LaneDatabase, token: str) -> _Response | None:
         completion = await database.run(
-            lambda c: lane_cases.try_complete(c, token, utcnow()), write=True
+            lambda c: lane_cases.try_complete(c, token, utcnow()), write=True, one_write=True
         )
         if completion is None:
             return None

@@ -403,6 +403,63 @@ def test_a_new_sessions_view_is_what_reading_it_back_gives(lane: TestClient, slu
         k: v for k, v in again.items() if k not in ("token", "resumed")}
 
 
+def test_an_answer_is_one_atomic_write_kept_only_while_the_session_is_in_progress(
+    lane: TestClient, slug: str, database_kind: str
+) -> None:
+    """On PostgreSQL an answer's unit of work runs without a transaction of its own (its write
+    is one statement), and that statement stores nothing for a session that stopped being in
+    progress after its context was read: the request is handed on. On SQLite the unit runs in
+    the batch's transaction, holding the write lock from its first read, so nothing can change
+    in between."""
+    from service.db.repositories import lane as lane_repo
+    from service.studies import sessions
+    from service.web.participant_lane import LaneDatabase
+
+    postgres = database_kind == "postgres"
+    token = _sign_up(lane, slug, "ATOMIC").json()["token"]
+    trials = lane.get(f"/api/v1/sessions/{token}").json()["trials"]
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    with app_state.sessionmaker() as db:
+        participant = db.scalars(
+            select(Participant).where(Participant.worker_id == "ATOMIC")).one()
+    database = LaneDatabase(app_state.engine)
+    seen: list[bool] = []
+
+    def answer(trial: dict[str, Any], abandon_first: bool) -> Any:
+        def work(connection: Any) -> Any:
+            seen.append(connection.raw.is_in_transaction() if postgres
+                        else connection.connection.dbapi_connection.in_transaction)
+            if abandon_first:  # what a release of stale sessions would do meanwhile
+                with session_scope(app_state.sessionmaker) as db:
+                    db.execute(update(Participant).where(Participant.id == participant.id)
+                               .values(status="abandoned"))
+            answer_in = sessions.AnswerIn(ratings=dict(RATINGS), watched_ms=1000)
+            values = sessions.answer_values(trial["id"], trial["kind"], None, participant.id,
+                                            dict(RATINGS), answer_in, datetime.now(UTC))
+            return lane_repo.AfterCommit(trial["id"],
+                                         lane_repo.store_new_answer(connection, values))
+
+        return database.run(work, write=True, one_write=True)
+
+    async def scenario() -> list[Any]:
+        try:
+            first = await answer(trials[0], abandon_first=False)
+            second = await answer(trials[1], abandon_first=True) if postgres else None
+            return [first, second]
+        finally:
+            await database.aclose()
+
+    first, second = asyncio.run(scenario())
+    assert first == trials[0]["id"]
+    assert seen[0] is (not postgres)
+    with app_state.sessionmaker() as db:
+        stored = set(db.scalars(select(Answer.trial_id)
+                                .where(Answer.participant_id == participant.id)).all())
+    assert stored == {trials[0]["id"]}
+    # PostgreSQL: handed on, and the reference path answers for the abandoned session.
+    assert second is None
+
+
 def test_writes_confirmed_after_the_commit_are_kept_only_when_confirmed(
     lane: TestClient, slug: str, database_kind: str
 ) -> None:

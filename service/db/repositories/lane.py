@@ -76,11 +76,15 @@ VALUES (:trial_id, :participant_id, {ratings}, :watched_ms, :dropped_frames,
 ON CONFLICT (trial_id) DO NOTHING
 RETURNING id
 """
-# PostgreSQL: both in one statement (one round trip), the update first still: the insert reads
-# the updated row, so it runs after the update has locked it.
+# PostgreSQL: both in one statement (one round trip, atomic without a transaction of its own),
+# the update first still: the insert reads the updated row, so it runs after the update has
+# locked it. Only while the session is in progress: a session completed or abandoned since the
+# context was read gets no answer here (the reference path then answers).
 _TOUCH_AND_INSERT_ANSWER = """
 WITH touched AS (
-    UPDATE participant SET last_active_at = :received_at WHERE id = :participant_id RETURNING id
+    UPDATE participant SET last_active_at = :received_at
+    WHERE id = :participant_id AND status = 'in_progress'
+    RETURNING id
 )
 INSERT INTO answer (trial_id, participant_id, ratings, watched_ms, dropped_frames,
                     client_shown_at, client_answered_at, attention_passed, received_at)
