@@ -14,9 +14,9 @@ loop serves other requests meanwhile, then resumes it with the rows. The code it
 synchronous and shared with SQLite.
 
 Why asyncpg beside psycopg (which the ORM and the migrations use): a statement's round trip
-costs about a third of the app's CPU of psycopg's asyncio connection, and two thirds of its
-blocking one (BENCHMARKS.md), and the lane sends thousands of them a second. Its statements are
-prepared once per connection and cached by asyncpg.
+costs the app about 40 % of the CPU it costs on psycopg's asyncio connection, and two thirds of
+what it costs on psycopg's blocking one (BENCHMARKS.md), and the lane sends thousands of them a
+second. asyncpg prepares each statement once per connection and caches it.
 
 The statements arrive in psycopg's parameter style (``%(name)s``, what ``lane_repo`` writes for
 the PostgreSQL dialect) and are rewritten once each to asyncpg's ``$1, $2, ...``. JSON columns
@@ -92,8 +92,8 @@ class AwaitingCursor:
 
 class AwaitingConnection:
     """One asyncpg connection with the engine's ``dialect`` (the lane's statements take its
-    parameter style and its type processors). A transaction is begun by the first statement
-    of a unit of work that writes (``begin``) and ended by ``commit`` or ``rollback``."""
+    parameter style and its type processors). Statements run in autocommit unless ``begin``
+    opened a transaction; ``commit`` and ``rollback`` end it (and do nothing without one)."""
 
     __slots__ = ("_in_transaction", "dialect", "raw")
 

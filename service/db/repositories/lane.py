@@ -9,9 +9,10 @@ reads (tested side by side in tests/test_participant_lane.py).
 
 On PostgreSQL the lane's connections are asyncpg's, driven from these plain functions
 (``service.db.awaiting``: each statement suspends the unit of work, not the event loop); each
-statement is one round trip, so these functions send as few as the rules allow: a sign-up reads
-its four facts, an answer its context in one joined query. On SQLite every statement runs when
-executed, on a local file. Both drivers return JSON columns as text, parsed here.
+statement is one round trip, so these functions send as few as the rules allow: an answer is
+its context (one joined query) and one writing statement, a completion likewise, and neither
+needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). On SQLite every statement
+runs when executed, on a local file. Both drivers return JSON columns as text, parsed here.
 """
 
 from __future__ import annotations
@@ -287,8 +288,10 @@ def store_new_answer(connection: LaneConnection, values: dict[str, Any]) -> Call
     after the commit: False if the trial had an answer already (a concurrent first answer won).
 
     ``values`` are the answer's columns as ``service.studies.sessions`` builds them (ratings as
-    a dict, datetimes aware). When ``inserted()`` is False only the participant's
-    ``last_active_at`` was written, which the reference path that then answers writes too.
+    a dict, datetimes aware). When ``inserted()`` is False at most the participant's
+    ``last_active_at`` was written, which the reference path that then answers writes too. On
+    PostgreSQL the two writes are one statement, which also writes nothing unless the session
+    is still in progress.
     """
     now = _bind_datetime(connection, values["received_at"])
     postgres = connection.dialect.name == "postgresql"
