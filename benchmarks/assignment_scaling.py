@@ -9,8 +9,9 @@ participants (each answering all trials), then times ``--probe`` further sign-up
 
 Run from the repository root: ``.venv/bin/python benchmarks/assignment_scaling.py
 [--database sqlite|postgres|both] [--sizes 0 300 1500] [--probe 50]``. PostgreSQL is the
-server at 127.0.0.1:5432 (a scratch database is created and dropped). The last line printed is
-one JSON object with every figure.
+tests' local server (``DEMEANOR_TEST_POSTGRES_URL``, default 127.0.0.1:5432; a scratch database
+is created and dropped, ``scratch_postgres``). The last line printed is one JSON object with
+every figure.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
+from scratch_postgres import scratch_database, sqlalchemy_url  # (beside this)
 
 from service.core.gait.synth import random_walker_params, synthesize_walk
 from service.db.engine import make_engine, make_sessionmaker, session_scope
@@ -38,7 +40,6 @@ from service.demo import DEMO_DATASETS
 from service.studies import sessions
 from service.studies.setup import DatasetSpec, add_gaits, create_study
 
-POSTGRES_ADMIN = "postgresql://postgres@127.0.0.1:5432/test"
 ANSWER = {"submissive": 3, "withdrawn": 2, "dominant": 4, "confident": 4}
 
 
@@ -132,19 +133,9 @@ def main() -> int:
             print("sqlite (file, WAL):")
             figures["sqlite"] = run(f"sqlite:///{folder}/scale.db", args.sizes, args.probe)
     if args.database in ("postgres", "both"):
-        import psycopg
-
-        name = f"demeanor_bench_{secrets.token_hex(4)}"
-        with psycopg.connect(POSTGRES_ADMIN, autocommit=True) as conn:
-            conn.execute(f'CREATE DATABASE "{name}"')
-        try:
-            print("postgresql (127.0.0.1):")
-            figures["postgres"] = run(
-                f"postgresql+psycopg://postgres@127.0.0.1:5432/{name}", args.sizes, args.probe
-            )
-        finally:
-            with psycopg.connect(POSTGRES_ADMIN, autocommit=True) as conn:
-                conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        with scratch_database("demeanor_bench") as url:
+            print("postgresql (local):")
+            figures["postgres"] = run(sqlalchemy_url(url), args.sizes, args.probe)
     print(json.dumps(figures))
     return 0
 
