@@ -3,12 +3,11 @@
 Why the study-load target (5x psiTurk's participants/s) is out of reach on PostgreSQL on a
 2-core machine that also runs the crowd: this measures what the database server's backend
 process spends on one participant's units of work (sign-up, ten answers, completion), called in
-process through the participant lane's own code (``LaneDatabase``: psycopg's asyncio connections
-in pipeline mode), with
-no HTTP, no crowd and no app framework. The backend's CPU is read from ``/proc/<pid>/stat``
+process through the participant lane's own code (``LaneDatabase``, on its asyncpg connection),
+with no HTTP, no crowd and no app framework. The backend's CPU is read from ``/proc/<pid>/stat``
 (Linux; the server must be local). The baseline, measured on the same connection in the same
-run, is the cheapest unit of work there is: ``SELECT 1`` in a transaction (two round trips:
-BEGIN with the SELECT, then COMMIT).
+run, is the cheapest unit of work there is: ``SELECT 1`` in a transaction (three round trips:
+BEGIN, the SELECT, COMMIT).
 
 A fresh database on the local server (``DEMEANOR_TEST_POSTGRES_URL``, default
 ``postgresql://postgres@127.0.0.1:5432/test`` as admin) is created, migrated, seeded with the
@@ -48,11 +47,6 @@ PSITURK_PER_S = 37
 TARGET_FACTOR = 5
 
 
-def backend_cpu_s(pid: int) -> float:
-    """User + system CPU seconds of the backend process ``pid``."""
-    return process_cpu_seconds(pid)
-
-
 def measure(participants: int, url: str) -> dict[str, Any]:
     engine = make_engine(url)
     with session_scope(make_sessionmaker(engine)) as session:
@@ -72,11 +66,11 @@ async def _measure(participants: int, database: LaneDatabase) -> dict[str, Any]:
         count: dict[str, int] = dict.fromkeys(cpu, 0)
 
         async def unit(kind: str, work: Callable[[Any], Any]) -> Any:
-            before = backend_cpu_s(pid)
+            before = process_cpu_seconds(pid)
             # As the lane runs them: an answer and a completion without a transaction of their
             # own (LaneDatabase.run's one_write), a sign-up and the baseline in one.
             result = await database.run(work, write=True, one_write=kind in ("answer", "complete"))
-            cpu[kind] += backend_cpu_s(pid) - before
+            cpu[kind] += process_cpu_seconds(pid) - before
             count[kind] += 1
             if result is None:
                 raise RuntimeError(f"the lane handed a {kind} on; expected its common case")

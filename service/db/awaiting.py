@@ -18,8 +18,8 @@ costs the app about 40 % of the CPU it costs on psycopg's asyncio connection, an
 what it costs on psycopg's blocking one (BENCHMARKS.md), and the lane sends thousands of them a
 second. asyncpg prepares each statement once per connection and caches it.
 
-The statements arrive in psycopg's parameter style (``%(name)s``, what ``lane_repo`` writes for
-the PostgreSQL dialect) and are rewritten once each to asyncpg's ``$1, $2, ...``. JSON columns
+The statements arrive with named parameters (``:name``, as ``lane_repo`` writes them for both
+databases) and are rewritten once each to asyncpg's ``$1, $2, ...``. JSON columns
 come back as text (as from SQLite); timestamps as aware datetimes in UTC.
 """
 
@@ -39,8 +39,9 @@ __all__ = ["AwaitingConnection", "AwaitingCursor", "connect_awaiting", "run_awai
 
 T = TypeVar("T")
 _log = logging.getLogger(__name__)
-_NAMED = re.compile(r"%\((\w+)\)s")
-# psycopg-style text -> (asyncpg text, parameter names in $n order).
+# ``:name``, not a ``::type`` cast nor part of a word.
+_NAMED = re.compile(r"(?<![:\w]):(\w+)")
+# Text with named parameters -> (asyncpg text, parameter names in $n order).
 _positional: dict[str, tuple[str, tuple[str, ...]]] = {}
 
 

@@ -243,10 +243,8 @@ class _Crowd:
         self.config = config
         self.scale = scale
         self.report = CrowdReport(participants=config.participants)
-        self.dominance: dict[str, float] = {u: d for u, (d, _, _) in config.known_clips.items()}
-        self.durations: dict[str, tuple[int, float]] = {
-            u: (n_frames, fps) for u, (_, n_frames, fps) in config.known_clips.items()
-        }
+        # Clip URL -> (latent dominance, frames, fps), as CrowdReport.clips.
+        self.clip_facts: dict[str, tuple[float, int, float]] = dict(config.known_clips)
         # Past it no new participant starts and no failed request is retried.
         self.deadline: float | None = None
 
@@ -290,13 +288,13 @@ class _Crowd:
         only when a clip is new (each clip's features are computed once per content).
         """
         urls = [_clip_url(base, t) for t in trials]
-        if self.config.stimulus_fetch == "once" and all(u in self.dominance for u in urls):
+        if self.config.stimulus_fetch == "once" and all(u in self.clip_facts for u in urls):
             return
         response = await self.request(
             client, "stimulus", "GET", f"{base}/api/v1/sessions/{token}/stimuli.json",
             expect=(200,), headers={"accept-encoding": "gzip"},
         )
-        if all(u in self.dominance for u in urls):
+        if all(u in self.clip_facts for u in urls):
             return
         content = response.content
         if content[:2] == _GZIP_MAGIC:  # the lean client leaves the body as sent; httpx unpacks
@@ -304,11 +302,9 @@ class _Crowd:
         by_id = {int(clip["id"]): clip for clip in orjson.loads(content)["stimuli"]}
         for trial in trials:
             url = _clip_url(base, trial)
-            if url not in self.dominance:
+            if url not in self.clip_facts:
                 clip = by_id[int(trial["stimulus_id"])]
-                d, n_frames, fps = self._features(clip)
-                self.dominance[url] = d
-                self.durations[url] = (n_frames, fps)
+                self.clip_facts[url] = self._features(clip)
 
     def _features(self, clip: dict[str, Any]) -> tuple[float, int, float]:
         frames = np.asarray(clip.get("frames", clip.get("joints")), dtype=np.float64)
@@ -355,7 +351,7 @@ class _Crowd:
             items = trial.get("items") or []
             names = [str(item["name"]) for item in items]
             url = _clip_url(base, trial)
-            d, (n_frames, fps) = self.dominance[url], self.durations[url]
+            d, n_frames, fps = self.clip_facts[url]
             instruction = trial.get("instruction")
             expected = expected_from_instruction(instruction, items) if instruction else None
             if expected is not None:
@@ -413,8 +409,8 @@ class _Crowd:
             *(client_worker() for _ in range(min(config.concurrency, config.participants)))
         )
         self.report.seconds = time.perf_counter() - started
-        self.report.dominance = dict(self.dominance)
-        self.report.clips = {u: (d, *self.durations[u]) for u, d in self.dominance.items()}
+        self.report.clips = dict(self.clip_facts)
+        self.report.dominance = {url: d for url, (d, _, _) in self.clip_facts.items()}
         self.report.run_id = config.run_id
         return self.report
 

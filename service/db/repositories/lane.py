@@ -18,7 +18,6 @@ runs when executed, on a local file. Both drivers return JSON columns as text, p
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
@@ -174,13 +173,12 @@ JOIN stimulus m ON m.id = t.stimulus_id
 WHERE k.token_hash = :token_hash
 ORDER BY t.position
 """
-_NAMED = re.compile(r"(?<![:\w]):(\w+)")
 _statements: dict[tuple[str, str], str] = {}
 
 
 def _sql(connection: LaneConnection, text: str) -> str:
-    """``text`` in the driver's parameter style: sqlite3 takes ``:name``; on PostgreSQL
-    ``%(name)s``, which ``service.db.awaiting`` numbers for asyncpg."""
+    """``text`` for the dialect (its casts and locks), parameters still ``:name``: sqlite3
+    takes them so, and ``service.db.awaiting`` numbers them for asyncpg."""
     dialect = connection.dialect.name
     found = _statements.get((dialect, text))
     if found is None:
@@ -194,8 +192,6 @@ def _sql(connection: LaneConnection, text: str) -> str:
         # The study's items as their stored text on both databases: the caller parses each
         # distinct text once.
         found = found.replace("{items_text}", "CAST(s.items AS TEXT)" if postgres else "s.items")
-        if dialect != "sqlite":
-            found = _NAMED.sub(r"%(\1)s", found)
         _statements[(dialect, text)] = found
     return found
 
