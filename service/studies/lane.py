@@ -51,9 +51,11 @@ def try_sign_up(
     if study is None or study.status != StudyStatus.OPEN.value:
         return None
     facts = lane_repo.sign_up_facts(
-        connection, study.id, sign_up.platform, worker_id,
+        connection, study, sign_up.platform, worker_id,
         now - timedelta(seconds=study.abandon_after_s),
     )
+    if facts.study_status != StudyStatus.OPEN.value:
+        return None  # closed or paused meanwhile: the reference says so
     if facts.has_worker:
         return None  # a resume
     if facts.has_stale_sessions:
@@ -72,9 +74,9 @@ def try_sign_up(
         sessions.participant_values(study.id, allocation.dataset_id, sign_up, worker_id),
         hash_token(token),
         planned,
+        list(allocation.stimulus_ids),
         now,
     )
-    lane_repo.raise_counts(connection, list(allocation.stimulus_ids), +1)
     trials = [
         sessions.NewTrial(trial_id, position, row["kind"], row["stimulus_id"],
                           row.get("attention_instruction"))

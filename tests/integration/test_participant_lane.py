@@ -557,3 +557,82 @@ def test_a_connection_that_breaks_before_an_expected_error_is_dropped_not_kept(
             await database.aclose()
 
     asyncio.run(scenario())
+
+
+def test_a_sign_up_locks_the_study_only_for_its_facts_and_its_writes(
+    lane: TestClient, slug: str, database_kind: str
+) -> None:
+    """The lane reads the study without locking it; ``sign_up_facts`` then locks its row on
+    PostgreSQL (another transaction cannot take it until the unit of work ends) and reports the
+    status read under the lock, so a study closed between the two reads gets no allocation: the
+    sign-up is handed on. A sign-up's writes are then one statement on PostgreSQL: the
+    participant, token, trials and counters all appear together."""
+    from service.db.repositories import lane as lane_repo
+    from service.studies import lane as lane_cases
+    from service.studies import sessions
+    from service.web.participant_lane import LaneDatabase
+
+    postgres = database_kind == "postgres"
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    database = LaneDatabase(app_state.engine)
+    cutoff = datetime.now(UTC) - timedelta(hours=1)
+    observed: dict[str, Any] = {}
+
+    def close_then_read(connection: Any) -> None:
+        study = lane_repo.study_for_sign_up(connection, slug)
+        assert study is not None and study.status == "open"
+        _set_status(app_state, slug, "closed")  # the researcher closes it meanwhile
+        facts = lane_repo.sign_up_facts(connection, study, "prolific", "LOCKED", cutoff)
+        observed["status"] = facts.study_status
+        with app_state.engine.connect() as other:  # the row is this unit's until it ends
+            other.execute(text("SET lock_timeout = '50ms'"))
+            try:
+                other.execute(text("SELECT 1 FROM study WHERE slug = :s FOR UPDATE"), {"s": slug})
+                observed["other_locked"] = True
+            except Exception:
+                observed["other_locked"] = False
+        return None
+
+    def sign_up(connection: Any) -> Any:
+        request = sessions.SignUp(platform="prolific", worker_id="LOCKED",
+                                  prolific_session_id="LOCKED-s", user_agent=None)
+        return lane_cases.try_sign_up(connection, slug, request, datetime.now(UTC))
+
+    async def scenario() -> tuple[Any, Any]:
+        # The status changes in a thread: on SQLite they wait for the write lock, which the
+        # lane's batch frees on the loop's next turn.
+        try:
+            if postgres:
+                await database.run(close_then_read, write=True)
+            else:  # SQLite's unit of work holds the write lock: nothing changes inside it
+                await asyncio.to_thread(_set_status, app_state, slug, "closed")
+            closed = await database.run(sign_up, write=True)
+            await asyncio.to_thread(_set_status, app_state, slug, "open")
+            return closed, await database.run(sign_up, write=True)
+        finally:
+            await database.aclose()
+
+    closed, opened = asyncio.run(scenario())
+    if postgres:
+        assert observed == {"status": "closed", "other_locked": False}
+    assert closed is None  # the closed study: handed on, nothing written
+    assert opened is not None and len(opened.trials) == 4  # 3 gaits and the attention check
+    with app_state.sessionmaker() as db:
+        participant = db.scalars(select(Participant).where(Participant.worker_id == "LOCKED")
+                                 ).one()
+        trials = db.scalars(select(Trial).where(Trial.participant_id == participant.id)
+                            .order_by(Trial.position)).all()
+        counted = db.execute(text("SELECT sum(n_allocated) FROM stimulus_allocation a "
+                                  "JOIN study s ON s.id = a.study_id WHERE s.slug = :s"),
+                             {"s": slug}).scalar_one()
+    assert [t.id for t in trials] == [t.id for t in opened.trials]
+    assert [t.position for t in trials] == [0, 1, 2, 3]
+    checks = [t for t in trials if t.kind == "attention_check"]
+    assert len(checks) == 1 and checks[0].attention_expected and checks[0].attention_instruction
+    # Every gait shown once raised its counter once (the check shows one of them again).
+    assert counted == sum(1 for t in trials if t.kind != "attention_check")
+
+
+def _set_status(app_state: Any, slug: str, status: str) -> None:
+    with session_scope(app_state.sessionmaker) as db:
+        db.execute(update(Study).where(Study.slug == slug).values(status=status))

@@ -11,13 +11,18 @@ On PostgreSQL the lane's connections are asyncpg's, driven from these plain func
 (``service.db.awaiting``: each statement suspends the unit of work, not the event loop); each
 statement is one round trip, so these functions send as few as the rules allow: an answer is
 its context (one joined query) and one writing statement, a completion likewise, and neither
-needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). On SQLite every statement
+needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). A sign-up reads the study,
+locks its row, reads the four facts in one statement and writes the participant, its token, its
+trials and the counters in another: the lock is held for three round trips (with the commit),
+where one statement per table held it for ten, and the study's sign-ups queue on it. On SQLite
+every statement
 runs when executed, on a local file. Both drivers return JSON columns as text, parsed here.
 """
 
 from __future__ import annotations
 
 import json
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
@@ -40,7 +45,6 @@ __all__ = [
     "answer_context",
     "completion_context",
     "mark_completed",
-    "raise_counts",
     "session_stimuli",
     "sign_up_facts",
     "stimulus_cache_key",
@@ -99,12 +103,29 @@ SELECT s.status, s.slug, s.created_at, m.gait_id
 FROM stimulus m JOIN study s ON s.id = m.study_id
 WHERE m.id = :stimulus_id
 """
-# Sign-up. PostgreSQL serialises allocations on the study's row (as require_study does);
-# SQLite's unit of work already holds the database's write lock.
+# Sign-up. PostgreSQL serialises allocations on the study's row (as require_study does), locked
+# only once the study is known and held for three round trips: the facts read after the lock,
+# the one statement of every write, and the commit. SQLite's unit of work already holds the
+# database's write lock.
 _STUDY = """
 SELECT id, slug, title, description, status, consent_text, instructions_text, items,
        attention_checks, abandon_after_s
-FROM study WHERE slug = :slug{for_update}
+FROM study WHERE slug = :slug
+"""
+_LOCK_STUDY = "SELECT status FROM study WHERE id = :study_id FOR UPDATE"
+# PostgreSQL: the four lookups in one statement, run after the lock (so with a snapshot that
+# sees every allocation committed before it), datasets and counts as JSON arrays.
+_SIGN_UP_FACTS = """
+SELECT EXISTS (SELECT 1 FROM participant
+               WHERE study_id = :study_id AND platform = :platform AND worker_id = :worker_id),
+       EXISTS (SELECT 1 FROM participant
+               WHERE study_id = :study_id AND status = 'in_progress'
+                 AND last_active_at < :cutoff),
+       (SELECT CAST(json_agg(json_build_array(id, name, subset_size) ORDER BY id) AS TEXT)
+        FROM dataset WHERE study_id = :study_id),
+       (SELECT CAST(json_agg(json_build_array(dataset_id, stimulus_id, n_allocated)
+                             ORDER BY stimulus_id) AS TEXT)
+        FROM stimulus_allocation WHERE study_id = :study_id)
 """
 _HAS_WORKER = """
 SELECT 1 FROM participant
@@ -145,6 +166,37 @@ VALUES (:participant_id, :position, :kind, :stimulus_id, :attention_instruction,
 _TRIAL_IDS = "SELECT id FROM trial WHERE participant_id = :participant_id ORDER BY position"
 _RAISE_COUNTS = """
 UPDATE stimulus_allocation SET n_allocated = n_allocated + :delta WHERE stimulus_id IN ({ids})
+"""
+# PostgreSQL: a sign-up's every write in one statement (one round trip under the study's lock):
+# the participant, its token, its trials (unnested from arrays, in position order) and the
+# allocation counters; returns the trial ids in position order.
+_ADD_PARTICIPANT = """
+WITH new_participant AS (
+    INSERT INTO participant (study_id, dataset_id, platform, worker_id, assignment_id, hit_id,
+                             turk_submit_to, prolific_study_id, prolific_session_id, status,
+                             user_agent, started_at, last_active_at)
+    VALUES (:study_id, :dataset_id, :platform, :worker_id, :assignment_id, :hit_id,
+            :turk_submit_to, :prolific_study_id, :prolific_session_id, :status,
+            :user_agent, :now, :now)
+    RETURNING id
+), new_token AS (
+    INSERT INTO session_token (participant_id, token_hash, created_at)
+    SELECT id, :token_hash, :now FROM new_participant
+), new_trials AS (
+    INSERT INTO trial (participant_id, position, kind, stimulus_id, attention_instruction,
+                       attention_expected)
+    SELECT p.id, t.position, t.kind, t.stimulus_id, t.instruction, CAST(t.expected AS JSON)
+    FROM new_participant p,
+         unnest(CAST(:positions AS INTEGER[]), CAST(:kinds AS TEXT[]),
+                CAST(:stimulus_ids AS INTEGER[]), CAST(:instructions AS TEXT[]),
+                CAST(:expected AS TEXT[])) AS t(position, kind, stimulus_id, instruction, expected)
+    RETURNING id, position
+), raised AS (
+    UPDATE stimulus_allocation SET n_allocated = n_allocated + r.delta
+    FROM unnest(CAST(:raised_ids AS INTEGER[]), CAST(:raised_by AS INTEGER[])) AS r(id, delta)
+    WHERE stimulus_allocation.stimulus_id = r.id
+)
+SELECT id FROM new_trials ORDER BY position
 """
 # Completion.
 _COMPLETION_CONTEXT = """
@@ -188,7 +240,6 @@ def _sql(connection: LaneConnection, text: str) -> str:
             "{expected}", "CAST(:attention_expected AS JSON)" if postgres
             else ":attention_expected"
         )
-        found = found.replace("{for_update}", " FOR UPDATE" if postgres else "")
         # The study's items as their stored text on both databases: the caller parses each
         # distinct text once.
         found = found.replace("{items_text}", "CAST(s.items AS TEXT)" if postgres else "s.items")
@@ -357,7 +408,7 @@ class StudyRow:
 
 
 def study_for_sign_up(connection: LaneConnection, slug: str) -> StudyRow | None:
-    """Study ``slug``, its row locked on PostgreSQL until the unit of work ends; None if none."""
+    """Study ``slug``, or None if there is none (not locked: ``sign_up_facts`` locks it)."""
     row = _execute(connection, _STUDY, {"slug": slug}).fetchone()
     if row is None:
         return None
@@ -381,12 +432,34 @@ class SignUpFacts:
     datasets: list[tuple[int, str, int]]
     # ``(dataset_id, stimulus_id, n_allocated)`` of every gait of the study.
     counts: list[tuple[int, int, int]]
+    # The study's status under the allocation lock (None: the study is gone).
+    study_status: str | None
 
 
 def sign_up_facts(
-    connection: LaneConnection, study_id: int, platform: str, worker_id: str, cutoff: datetime
+    connection: LaneConnection, study: StudyRow, platform: str, worker_id: str, cutoff: datetime
 ) -> SignUpFacts:
-    """The four lookups of a sign-up to study ``study_id``."""
+    """The four lookups of a sign-up to ``study``, under the allocation lock.
+
+    PostgreSQL: locks the study's row (held until the unit of work ends), then reads the study's
+    status and the four lookups in one statement each. SQLite: the unit of work has held the
+    database's write lock since it began, so the status read with ``study`` is current."""
+    study_id = study.id
+    if connection.dialect.name == "postgresql":
+        locked = _execute(connection, _LOCK_STUDY, {"study_id": study_id}).fetchone()
+        if locked is None:
+            return SignUpFacts(False, False, [], [], None)
+        row = _execute(connection, _SIGN_UP_FACTS, {
+            "study_id": study_id, "platform": platform, "worker_id": worker_id,
+            "cutoff": _bind_datetime(connection, cutoff),
+        }).fetchone()
+        return SignUpFacts(
+            has_worker=bool(row[0]),
+            has_stale_sessions=bool(row[1]),
+            datasets=[(int(d), str(name), int(k)) for d, name, k in _json(row[2]) or []],
+            counts=[(int(d), int(m), int(n)) for d, m, n in _json(row[3]) or []],
+            study_status=str(locked[0]),
+        )
     worker = _execute(connection, _HAS_WORKER,
                       {"study_id": study_id, "platform": platform, "worker_id": worker_id})
     stale = _execute(connection, _HAS_STALE,
@@ -397,8 +470,9 @@ def sign_up_facts(
         has_worker=worker.fetchone() is not None,
         has_stale_sessions=stale.fetchone() is not None,
         datasets=[(int(d), str(name), int(k)) for d, name, k in datasets.fetchall()],
-        # Integer columns come back as ints from both drivers: the rows as they are.
+        # Integer columns come back as ints from sqlite3: the rows as they are.
         counts=counts.fetchall(),
+        study_status=study.status,
     )
 
 
@@ -407,12 +481,28 @@ def add_participant(
     participant: dict[str, Any],
     token_hash: str,
     trials: list[dict[str, Any]],
+    allocated: list[int],
     now: datetime,
 ) -> list[int]:
     """Insert a participant (``participant``: its columns), its token and its ``trials`` (in
     position order, each with kind and stimulus_id, attention checks with their instruction and
-    expected answer); returns the trial ids in order."""
+    expected answer), and raise the allocation counter of each stimulus in ``allocated`` once
+    per occurrence; returns the trial ids in order. One statement on PostgreSQL."""
     stamp = _bind_datetime(connection, now)
+    if connection.dialect.name == "postgresql":
+        raised = Counter(allocated)
+        rows = _execute(connection, _ADD_PARTICIPANT, {
+            **participant, "now": stamp, "token_hash": token_hash,
+            "positions": list(range(len(trials))),
+            "kinds": [trial["kind"] for trial in trials],
+            "stimulus_ids": [trial["stimulus_id"] for trial in trials],
+            "instructions": [trial.get("attention_instruction") for trial in trials],
+            # json.dumps, as the other path writes the column: the same text.
+            "expected": [json.dumps(trial["attention_expected"])
+                         if "attention_expected" in trial else None for trial in trials],
+            "raised_ids": list(raised), "raised_by": list(raised.values()),
+        }).fetchall()
+        return [int(i) for (i,) in rows]
     participant_id = int(_execute(
         connection, _INSERT_PARTICIPANT, {**participant, "now": stamp}
     ).fetchone()[0])
@@ -429,10 +519,11 @@ def add_participant(
         if rows:
             _cursor(connection).executemany(_sql(connection, text), rows)
     ids = _execute(connection, _TRIAL_IDS, {"participant_id": participant_id}).fetchall()
+    _raise_counts(connection, allocated, +1)
     return [int(i) for (i,) in ids]
 
 
-def raise_counts(connection: LaneConnection, stimulus_ids: list[int], delta: int) -> None:
+def _raise_counts(connection: LaneConnection, stimulus_ids: list[int], delta: int) -> None:
     """Add ``delta`` to ``n_allocated`` of each stimulus, once per occurrence in the list."""
     by_times: dict[int, list[int]] = {}
     for stimulus_id in set(stimulus_ids):
