@@ -15,8 +15,8 @@ needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). A sign-up
 locks its row, reads the four facts in one statement and writes the participant, its token, its
 trials and the counters in another: the lock is held for three round trips (with the commit),
 where one statement per table held it for ten, and the study's sign-ups queue on it. On SQLite
-every statement
-runs when executed, on a local file. Both drivers return JSON columns as text, parsed here.
+every statement runs when executed, on a local file. Both drivers return JSON columns as text,
+parsed here.
 """
 
 from __future__ import annotations
@@ -113,20 +113,6 @@ SELECT id, slug, title, description, status, consent_text, instructions_text, it
 FROM study WHERE slug = :slug
 """
 _LOCK_STUDY = "SELECT status FROM study WHERE id = :study_id FOR UPDATE"
-# PostgreSQL: the four lookups in one statement, run after the lock (so with a snapshot that
-# sees every allocation committed before it), datasets and counts as JSON arrays.
-_SIGN_UP_FACTS = """
-SELECT EXISTS (SELECT 1 FROM participant
-               WHERE study_id = :study_id AND platform = :platform AND worker_id = :worker_id),
-       EXISTS (SELECT 1 FROM participant
-               WHERE study_id = :study_id AND status = 'in_progress'
-                 AND last_active_at < :cutoff),
-       (SELECT CAST(json_agg(json_build_array(id, name, subset_size) ORDER BY id) AS TEXT)
-        FROM dataset WHERE study_id = :study_id),
-       (SELECT CAST(json_agg(json_build_array(dataset_id, stimulus_id, n_allocated)
-                             ORDER BY stimulus_id) AS TEXT)
-        FROM stimulus_allocation WHERE study_id = :study_id)
-"""
 _HAS_WORKER = """
 SELECT 1 FROM participant
 WHERE study_id = :study_id AND platform = :platform AND worker_id = :worker_id
@@ -135,6 +121,17 @@ _HAS_STALE = """
 SELECT 1 FROM participant
 WHERE study_id = :study_id AND status = 'in_progress' AND last_active_at < :cutoff
 LIMIT 1
+"""
+# PostgreSQL: the four lookups in one statement, run after the lock (so with a snapshot that
+# sees every allocation committed before it), datasets and counts as JSON arrays.
+_SIGN_UP_FACTS = f"""
+SELECT EXISTS ({_HAS_WORKER}),
+       EXISTS ({_HAS_STALE}),
+       (SELECT CAST(json_agg(json_build_array(id, name, subset_size) ORDER BY id) AS TEXT)
+        FROM dataset WHERE study_id = :study_id),
+       (SELECT CAST(json_agg(json_build_array(dataset_id, stimulus_id, n_allocated)
+                             ORDER BY stimulus_id) AS TEXT)
+        FROM stimulus_allocation WHERE study_id = :study_id)
 """
 _DATASETS = "SELECT id, name, subset_size FROM dataset WHERE study_id = :study_id ORDER BY id"
 _COUNTS = """
@@ -170,16 +167,8 @@ UPDATE stimulus_allocation SET n_allocated = n_allocated + :delta WHERE stimulus
 # PostgreSQL: a sign-up's every write in one statement (one round trip under the study's lock):
 # the participant, its token, its trials (unnested from arrays, in position order) and the
 # allocation counters; returns the trial ids in position order.
-_ADD_PARTICIPANT = """
-WITH new_participant AS (
-    INSERT INTO participant (study_id, dataset_id, platform, worker_id, assignment_id, hit_id,
-                             turk_submit_to, prolific_study_id, prolific_session_id, status,
-                             user_agent, started_at, last_active_at)
-    VALUES (:study_id, :dataset_id, :platform, :worker_id, :assignment_id, :hit_id,
-            :turk_submit_to, :prolific_study_id, :prolific_session_id, :status,
-            :user_agent, :now, :now)
-    RETURNING id
-), new_token AS (
+_ADD_PARTICIPANT = f"""
+WITH new_participant AS ({_INSERT_PARTICIPANT}), new_token AS (
     INSERT INTO session_token (participant_id, token_hash, created_at)
     SELECT id, :token_hash, :now FROM new_participant
 ), new_trials AS (
