@@ -32,13 +32,16 @@ from service.modeling.training import run_training
 from service.web.app import create_app
 from tests.integration.ml_support import live_server, run_simulated_crowd
 
-# One walk per recorded dataset of the shared data (the first BVH of each folder, sorted), so
-# capture rates of 30 to 120 fps and five different skeletons are represented.
+# Every recorded walk of five datasets of the shared data (58 BVH files): capture rates of 30 to
+# 120 fps and five different skeletons. All of them, not one per dataset: the crowd's allocation
+# is not seeded (its ties are broken at random and four participants run at once), so the model
+# differs from run to run, and five walks all fell in one level about one run in eight. Over
+# the 58, every trained model measured gave two or more levels and a probability spread above 0.5.
 DATASETS = ("100style", "bandai_namco", "cmu_bvh11", "cmu_iclone", "pymo_demo")
 
 
 def recorded_walks(shared_data: Path) -> list[Path]:
-    return [sorted((shared_data / name).rglob("*.bvh"))[0] for name in DATASETS]
+    return [path for name in DATASETS for path in sorted((shared_data / name).rglob("*.bvh"))]
 
 
 @pytest.fixture(scope="module")
