@@ -137,13 +137,22 @@ class AwaitingConnection:
             self.raw.terminate()
 
 
-async def connect_awaiting(engine: Engine, *, lock_timeout: str) -> AwaitingConnection:
-    """A new asyncpg connection to ``engine``'s database, with ``lock_timeout``."""
+async def connect_awaiting(
+    engine: Engine, *, lock_timeout: str, setup: Sequence[str] = ()
+) -> AwaitingConnection:
+    """A new asyncpg connection to ``engine``'s database, with ``lock_timeout``, on which the
+    ``setup`` statements (e.g. the caller's functions in ``pg_temp``) have run."""
     url = engine.url.set(drivername="postgresql")
     raw = await asyncpg.connect(
         url.render_as_string(hide_password=False),
         server_settings={"lock_timeout": lock_timeout},
     )
+    try:
+        for statement in setup:
+            await raw.execute(statement)
+    except BaseException:
+        raw.terminate()
+        raise
     return AwaitingConnection(raw, engine.dialect)
 
 

@@ -9,10 +9,10 @@ only the cases a study sends thousands of times, with a few hand-written stateme
 * the completion of a session in progress whose trials are all answered.
 
 For anything else they return None having written nothing the caller will keep (it rolls the
-unit of work back), and the caller hands the request to the reference path. An answer's and a
-completion's outcome is known only once the commit has returned (``AfterCommit``: on PostgreSQL
-their writes travel with the commit); when it is not confirmed, the request is handed on too,
-having kept at most the participant's activity time, which the reference path writes as well.
+unit of work back), and the caller hands the request to the reference path. An answer that its
+statement did not store (the session may no longer answer, or a concurrent first answer won) and
+a completion not confirmed (``AfterCommit``) are handed on too, having kept at most the
+participant's activity time, which the reference path writes as well.
 So every error and every rare path (a resume, a release, a duplicate, a conflict) keeps one
 implementation and one message. The rules and the values written are the reference's: the
 allocation policy, the answer's columns (``answer_values``), the session view
@@ -22,6 +22,8 @@ rows both paths write.
 
 from __future__ import annotations
 
+import threading
+from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
 
@@ -89,42 +91,70 @@ def try_sign_up(
 def try_store_new_answer(
     connection: lane_repo.LaneConnection, token: str, trial_id: int, answer_in: sessions.AnswerIn,
     now: datetime,
-) -> lane_repo.AfterCommit[sessions.AnswerOutcome] | None:
-    """Store a first answer to ``trial_id`` and return its outcome, or None (nothing to keep).
-
-    The outcome holds once the commit has returned and confirmed the insert (``AfterCommit``);
-    when a concurrent first answer won, only the participant's activity time was written."""
+) -> sessions.AnswerOutcome | None:
+    """Store a first answer to ``trial_id`` and return its outcome, or None (nothing to keep:
+    an unknown token or trial, invalid ratings, a session that may not answer, an answered
+    trial; the reference path tells which)."""
     if len(token) not in sessions.TOKEN_LENGTHS or answer_in.watched_ms < 0:
         return None
-    context = lane_repo.answer_context(connection, hash_token(token), trial_id)
-    if (
-        context is None
-        or context.trial_id is None
-        or context.trial_kind is None
-        or context.answered_already
-        or context.participant_status != _IN_PROGRESS
-        or context.study_status not in RUNNING_STATUSES
-    ):
+    token_hash = hash_token(token)
+    session = _session(connection, token_hash)
+    if session is None or trial_id not in session.trials:
         return None
     try:
-        ratings = validate_ratings(_items(context.items), answer_in.ratings)
+        ratings = validate_ratings(session.items, answer_in.ratings)
     except ValueError:
         return None
+    kind, expected = session.trials[trial_id]
     values = sessions.answer_values(
-        context.trial_id, context.trial_kind, context.attention_expected,
-        context.participant_id, ratings, answer_in, now,
+        trial_id, kind, expected, session.participant_id, ratings, answer_in, now
     )
-    inserted = lane_repo.store_new_answer(connection, values)
-    outcome = sessions.AnswerOutcome(
-        created=True,
-        trial_id=context.trial_id,
-        received_at=now,
-        # Counted before this insert, in the same transaction.
-        answered=context.answered + 1,
-        total=context.total,
+    answered = lane_repo.store_new_answer(connection, token_hash, values)
+    if answered is None:
+        return None
+    return sessions.AnswerOutcome(
+        created=True, trial_id=trial_id, received_at=now, answered=answered,
+        total=len(session.trials),
     )
-    # Not inserted: a concurrent first answer won, and the reference path tells which.
-    return lane_repo.AfterCommit(outcome, inserted)
+
+
+@dataclass(frozen=True)
+class _Session:
+    """A session's facts that never change after its sign-up (``lane_repo.SessionFacts``),
+    with its study's items parsed."""
+
+    participant_id: int
+    items: tuple[Item, ...]
+    trials: dict[int, tuple[str, dict[str, Any] | None]]
+
+
+# Token hash -> the session's facts, for every session this process has answered for: its
+# later answers then cost one statement (on PostgreSQL one round trip) instead of two. Nothing
+# in them can change; what can (a revoked token, the session's or the study's status) every
+# answer's own statement checks. The oldest go first when full; a completion removes its own.
+_SESSIONS_MAX = 10_000
+_sessions: dict[str, _Session] = {}
+_sessions_lock = threading.Lock()  # a test may run event loops in several threads
+
+
+def _session(connection: lane_repo.LaneConnection, token_hash: str) -> _Session | None:
+    found = _sessions.get(token_hash)
+    if found is not None:
+        return found
+    facts = lane_repo.session_facts(connection, token_hash)
+    if facts is None:
+        return None
+    found = _Session(facts.participant_id, _items(facts.items), facts.trials)
+    with _sessions_lock:
+        if len(_sessions) >= _SESSIONS_MAX:
+            del _sessions[next(iter(_sessions))]
+        _sessions[token_hash] = found
+    return found
+
+
+def _forget_session(token_hash: str) -> None:
+    with _sessions_lock:
+        _sessions.pop(token_hash, None)
 
 
 _ITEMS_CACHE_MAX = 256
@@ -132,8 +162,8 @@ _items_cache: dict[str, tuple[Item, ...]] = {}
 
 
 def _items(stored: str) -> tuple[Item, ...]:
-    """A study's items from their stored JSON text, parsed once per distinct text (every answer
-    needs them)."""
+    """A study's items from their stored JSON text, parsed once per distinct text (every
+    session needs them)."""
     found = _items_cache.get(stored)
     if found is None:
         if len(_items_cache) >= _ITEMS_CACHE_MAX:
@@ -149,7 +179,8 @@ def try_complete(
     completion holds once the commit has confirmed that the session was still in progress."""
     if len(token) not in sessions.TOKEN_LENGTHS:
         return None
-    context = lane_repo.completion_context(connection, hash_token(token))
+    token_hash = hash_token(token)
+    context = lane_repo.completion_context(connection, token_hash)
     if (
         context is None
         or context.participant_status != _IN_PROGRESS
@@ -158,6 +189,7 @@ def try_complete(
     ):
         return None
     marked = lane_repo.mark_completed(connection, context.participant_id, now)
+    _forget_session(token_hash)  # no more answers (if the commit fails, a miss reads it again)
     details: dict[str, Any] = {
         "platform": context.platform,
         "assignment_id": context.assignment_id,

@@ -193,7 +193,8 @@ class LaneDatabase:
         await slots.acquire()
         try:
             connection = (self._idle_awaiting.pop() if self._idle_awaiting
-                          else await connect_awaiting(self.engine, lock_timeout=_PG_LOCK_TIMEOUT))
+                          else await connect_awaiting(self.engine, lock_timeout=_PG_LOCK_TIMEOUT,
+                                                 setup=lane_repo.POSTGRES_CONNECTION_SETUP))
         except Exception:  # the database is unreachable: the reference path says so
             slots.release()
             _log.debug("participant lane: no connection", exc_info=True)

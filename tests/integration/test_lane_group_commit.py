@@ -26,6 +26,7 @@ from service.db.migrate import migrate
 from service.db.models.study import Answer, Participant
 from service.db.repositories import lane as lane_repo
 from service.studies import sessions
+from service.studies.tokens import hash_token
 from service.web.app import create_app
 from service.web.participant_lane import LaneDatabase
 
@@ -56,7 +57,7 @@ def participant(client: TestClient, study_factory: Callable[..., str]) -> dict[s
         participant_id = db.scalars(
             select(Participant.id).where(Participant.worker_id == "GROUP")).one()
     assert len(trials) >= 4
-    return {"id": participant_id, "trials": trials}
+    return {"id": participant_id, "token_hash": hash_token(token), "trials": trials}
 
 
 @pytest.fixture
@@ -75,7 +76,8 @@ def _store(participant: dict[str, Any], trial: dict[str, Any], watched_ms: int) 
                                     dict(RATINGS), answer_in, datetime.now(UTC))
 
     def work(connection: Any) -> Any:
-        return lane_repo.AfterCommit(watched_ms, lane_repo.store_new_answer(connection, values))
+        stored = lane_repo.store_new_answer(connection, participant["token_hash"], values)
+        return None if stored is None else watched_ms
 
     return work
 

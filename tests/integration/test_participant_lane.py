@@ -25,6 +25,7 @@ from service.config import Settings
 from service.db.engine import session_scope
 from service.db.models.study import Answer, Participant, Stimulus, Study, Trial
 from service.studies.stimuli import stimulus_body
+from service.studies.tokens import hash_token
 from service.web.app import create_app
 
 RATINGS = {"submissive": 2, "withdrawn": 1, "dominant": 4, "confident": 5}
@@ -408,7 +409,7 @@ def test_an_answer_is_one_atomic_write_kept_only_while_the_session_is_in_progres
 ) -> None:
     """On PostgreSQL an answer's unit of work runs without a transaction of its own (its write
     is one statement), and that statement stores nothing for a session that stopped being in
-    progress after its context was read: the request is handed on. On SQLite the unit runs in
+    progress after the lane learnt its facts: the request is handed on. On SQLite the unit runs in
     the batch's transaction, holding the write lock from its first read, so nothing can change
     in between."""
     from service.db.repositories import lane as lane_repo
@@ -436,8 +437,8 @@ def test_an_answer_is_one_atomic_write_kept_only_while_the_session_is_in_progres
             answer_in = sessions.AnswerIn(ratings=dict(RATINGS), watched_ms=1000)
             values = sessions.answer_values(trial["id"], trial["kind"], None, participant.id,
                                             dict(RATINGS), answer_in, datetime.now(UTC))
-            return lane_repo.AfterCommit(trial["id"],
-                                         lane_repo.store_new_answer(connection, values))
+            stored = lane_repo.store_new_answer(connection, hash_token(token), values)
+            return None if stored is None else trial["id"]
 
         return database.run(work, write=True, one_write=True)
 
@@ -460,13 +461,63 @@ def test_an_answer_is_one_atomic_write_kept_only_while_the_session_is_in_progres
     assert second is None
 
 
-def test_writes_confirmed_after_the_commit_are_kept_only_when_confirmed(
+def test_a_session_the_lane_knows_stops_answering_when_its_token_or_study_changes(
+    lane: TestClient, slug: str
+) -> None:
+    """The lane keeps a session's unchanging facts after its first answer, so its later answers
+    are one statement; that statement must still check what can change. A closed study, a
+    token revoked by resumes (``MAX_LIVE_TOKENS``) and an abandoned session are handed on to the
+    reference, which refuses the first two and re-activates the third."""
+    from service.studies.sessions import MAX_LIVE_TOKENS
+
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    token = _sign_up(lane, slug, "KNOWN").json()["token"]
+    trials = lane.get(f"/api/v1/sessions/{token}").json()["trials"]
+    assert _answer(lane, token, trials[0]).status_code == 201  # the lane learns the session
+
+    def stored() -> set[int]:
+        with app_state.sessionmaker() as db:
+            return set(db.scalars(select(Answer.trial_id).join(Participant).where(
+                Participant.worker_id == "KNOWN")).all())
+
+    def handed_on_answer(send: Callable[[], Any]) -> Any:
+        before = _counts(lane)[1]["answer"]
+        response = send()
+        assert _counts(lane)[1]["answer"] == before + 1
+        return response
+
+    _set_status(app_state, slug, "closed")
+    closed = handed_on_answer(lambda: _answer(lane, token, trials[1]))
+    assert closed.status_code == 409, closed.json()
+    _set_status(app_state, slug, "open")
+    assert stored() == {trials[0]["id"]}
+
+    for _ in range(MAX_LIVE_TOKENS):  # each resume mints a token; the first one goes
+        assert _sign_up(lane, slug, "KNOWN").json()["resumed"] is True
+    revoked = handed_on_answer(lambda: _answer(lane, token, trials[1]))
+    assert revoked.status_code == 404, revoked.json()
+    assert stored() == {trials[0]["id"]}
+
+    current = _sign_up(lane, slug, "KNOWN").json()["token"]
+    assert _answer(lane, current, trials[1]).status_code == 201  # learnt under its new token
+    with session_scope(app_state.sessionmaker) as db:  # what a release of stale sessions does
+        db.execute(update(Participant).where(Participant.worker_id == "KNOWN")
+                   .values(status="abandoned"))
+    # Handed on: the reference re-activates the session (its gaits re-counted) and stores it.
+    abandoned = handed_on_answer(lambda: _answer(lane, current, trials[2]))
+    assert abandoned.status_code == 201, abandoned.json()
+    with app_state.sessionmaker() as db:
+        assert db.scalars(select(Participant.status).where(
+            Participant.worker_id == "KNOWN")).one() == "in_progress"
+    assert stored() == {trials[0]["id"], trials[1]["id"], trials[2]["id"]}
+
+
+def test_a_second_first_answer_to_a_trial_inserts_nothing_and_is_handed_on(
     lane: TestClient, slug: str, database_kind: str
 ) -> None:
-    """An answer's insert is read after the commit (on PostgreSQL it travels with it): the
-    first unit of work keeps its outcome, a second insert for the same trial (what a concurrent
-    first answer meets) is not confirmed, so the lane hands the request on, and the trial keeps
-    exactly the first answer."""
+    """The first unit of work keeps its outcome; a second insert for the same trial (what a
+    concurrent first answer meets) inserts nothing, so the lane hands the request on, and the
+    trial keeps exactly the first answer."""
     from service.web.participant_lane import LaneDatabase
 
     token = _sign_up(lane, slug, "RACE").json()["token"]
@@ -475,7 +526,8 @@ def test_writes_confirmed_after_the_commit_are_kept_only_when_confirmed(
     with app_state.sessionmaker() as db:
         participant = db.scalars(select(Participant).where(Participant.worker_id == "RACE")).one()
     trial = trials[0]
-    _store_twice(LaneDatabase(app_state.engine), trial, participant.id, database_kind)
+    _store_twice(LaneDatabase(app_state.engine), trial, participant.id, hash_token(token),
+                 database_kind)
     with app_state.sessionmaker() as db:
         stored = db.scalars(select(Answer).where(Answer.trial_id == trial["id"])).all()
     assert [answer.watched_ms for answer in stored] == [1111]
@@ -484,7 +536,7 @@ def test_writes_confirmed_after_the_commit_are_kept_only_when_confirmed(
     assert follow_up["next_trial_index"] == 1
 
 
-def _store_twice(database: Any, trial: dict[str, Any], participant_id: int,
+def _store_twice(database: Any, trial: dict[str, Any], participant_id: int, token_hash: str,
                  database_kind: str) -> None:
     from service.db.repositories import lane as lane_repo
     from service.studies import sessions
@@ -496,7 +548,8 @@ def _store_twice(database: Any, trial: dict[str, Any], participant_id: int,
             datetime.now(UTC),
         )
         return await database.run(
-            lambda c: lane_repo.AfterCommit(watched_ms, lane_repo.store_new_answer(c, values)),
+            lambda c: None if lane_repo.store_new_answer(c, token_hash, values) is None
+            else watched_ms,
             write=True,
         )
 
@@ -636,3 +689,65 @@ def test_a_sign_up_locks_the_study_only_for_its_facts_and_its_writes(
 def _set_status(app_state: Any, slug: str, status: str) -> None:
     with session_scope(app_state.sessionmaker) as db:
         db.execute(update(Study).where(Study.slug == slug).values(status=status))
+
+
+def test_a_sign_up_that_waited_for_the_lock_counts_what_the_holder_allocated(
+    lane: TestClient, slug: str, database_kind: str
+) -> None:
+    """PostgreSQL: the lock and the facts are one round trip, and the facts must still be read
+    after the lock is granted, with a snapshot that sees what the previous holder committed.
+    Another transaction holds the study's row; once the lane's sign-up waits for it, that
+    transaction raises a counter and commits. A single statement would have read the counts
+    with its snapshot from before it waited; the lane's facts must include the raise."""
+    if database_kind != "postgres":
+        pytest.skip("SQLite's unit of work holds the database's write lock from its start")
+    from service.db.repositories import lane as lane_repo
+    from service.web.participant_lane import LaneDatabase
+
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    engine = app_state.engine
+    database = LaneDatabase(engine)
+    cutoff = datetime.now(UTC) - timedelta(hours=1)
+    locked, errors = threading.Event(), []
+
+    def hold_the_lock_then_allocate() -> None:
+        try:
+            with engine.connect() as holder, engine.connect() as watcher:
+                holder.execute(text("SELECT 1 FROM study WHERE slug = :s FOR UPDATE"),
+                               {"s": slug})
+                locked.set()
+                deadline = time.monotonic() + 5
+                while not watcher.execute(text(  # until the lane's sign-up waits for the row
+                    "SELECT count(*) FROM pg_stat_activity WHERE datname = current_database()"
+                    " AND wait_event_type = 'Lock'")).scalar_one():
+                    assert time.monotonic() < deadline, "the lane never waited for the lock"
+                    watcher.rollback()
+                    time.sleep(0.01)
+                holder.execute(text(
+                    "UPDATE stimulus_allocation SET n_allocated = n_allocated + 5 WHERE"
+                    " stimulus_id = (SELECT min(a.stimulus_id) FROM stimulus_allocation a"
+                    " JOIN study s ON s.id = a.study_id WHERE s.slug = :s)"), {"s": slug})
+                holder.commit()
+        except BaseException as exc:
+            errors.append(exc)
+            locked.set()
+
+    def read_facts(connection: Any) -> Any:
+        study = lane_repo.study_for_sign_up(connection, slug)
+        assert study is not None
+        return lane_repo.sign_up_facts(connection, study, "prolific", "WAITED", cutoff)
+
+    async def scenario() -> Any:
+        try:
+            return await database.run(read_facts, write=True)
+        finally:
+            await database.aclose()
+
+    holder = threading.Thread(target=hold_the_lock_then_allocate)
+    holder.start()
+    assert locked.wait(10)
+    facts = asyncio.run(scenario())
+    holder.join(10)
+    assert not errors, errors
+    assert facts.study_status == "open"
+    assert sorted(n for _, _, n in facts.counts)[-1] == 5, facts.counts

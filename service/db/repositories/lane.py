@@ -1,20 +1,23 @@
 """Hand-written SQL for the participant lane's common cases (``service.web.participant_lane``).
 
-The ORM repositories are the reference; these few statements do the same work for the requests
-a study sends thousands of times (an answer, a stimulus download) at a fraction of the CPU: one
-joined lookup, one update and one insert per answer, run on the DBAPI cursor of a connection
-whose transaction SQLAlchemy began (so the SQLite write lock and its hooks still apply). Values
-go through the columns' own type processors, so the rows are exactly what the ORM writes and
-reads (tested side by side in tests/test_participant_lane.py).
+The ORM repositories are the reference; these few statements do the same work for the requests a
+study sends thousands of times (an answer, a stimulus download) at a fraction of the CPU: a
+session's unchanging facts read once per process, then one checked update and one insert per
+answer, run on the DBAPI cursor of a connection whose transaction SQLAlchemy began (so the
+SQLite write lock and its hooks still apply). Values go through the columns' own type
+processors, so the rows are exactly what the ORM writes and reads (tested side by side in
+tests/test_participant_lane.py).
 
 On PostgreSQL the lane's connections are asyncpg's, driven from these plain functions
 (``service.db.awaiting``: each statement suspends the unit of work, not the event loop); each
-statement is one round trip, so these functions send as few as the rules allow: an answer is
-its context (one joined query) and one writing statement, a completion likewise, and neither
-needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). A sign-up reads the study,
-locks its row, reads the four facts in one statement and writes the participant, its token, its
-trials and the counters in another: the lock is held for three round trips (with the commit),
-where one statement per table held it for ten, and the study's sign-ups queue on it. On SQLite
+statement is one round trip, so these functions send as few as the rules allow. An answer is one
+writing statement that also checks the session (after the first answer a process sees of it,
+whose facts are read first), a completion is its context and one writing statement, and neither
+needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). A sign-up reads the
+study, then locks its row and reads the four facts in one round trip (a function in
+``pg_temp``), and writes the participant, its token, its trials and the counters in one
+statement: the study's sign-ups queue on that lock, which is held for the facts' answer, the
+writes and the commit, where one statement per table held it for ten round trips. On SQLite
 every statement runs when executed, on a local file. Both drivers return JSON columns as text,
 parsed here.
 """
@@ -33,18 +36,20 @@ from sqlalchemy.engine import Connection
 
 from service.db.awaiting import AwaitingConnection
 from service.db.base import UtcDateTime
+from service.db.models.study import RUNNING_STATUSES
 
 __all__ = [
+    "POSTGRES_CONNECTION_SETUP",
     "AfterCommit",
-    "AnswerContext",
     "CompletionContext",
     "LaneConnection",
+    "SessionFacts",
     "SignUpFacts",
     "StudyRow",
     "add_participant",
-    "answer_context",
     "completion_context",
     "mark_completed",
+    "session_facts",
     "session_stimuli",
     "sign_up_facts",
     "stimulus_cache_key",
@@ -58,45 +63,54 @@ T = TypeVar("T")
 # cursors.
 LaneConnection = Connection | AwaitingConnection
 
-_ANSWER_CONTEXT = """
-SELECT p.id, p.status, s.status, {items_text}, t.id, t.kind, t.attention_expected, a.id,
-       (SELECT count(*) FROM trial WHERE trial.participant_id = p.id),
-       (SELECT count(*) FROM answer WHERE answer.participant_id = p.id)
+# Answer. What a session's answers need that never changes after its sign-up (its participant,
+# its study's items, its trials' kinds and expected answers) is read once per process
+# (``session_facts``) and kept by the caller; every answer then checks what can change (the
+# token still valid: a resume revokes older ones; the session in progress; the study running)
+# in its writing statement.
+_SESSION_FACTS = """
+SELECT p.id, {items_text},
+       (SELECT {trials_json} FROM trial t WHERE t.participant_id = p.id)
 FROM session_token k
 JOIN participant p ON p.id = k.participant_id
 JOIN study s ON s.id = p.study_id
-LEFT JOIN trial t ON t.id = :trial_id AND t.participant_id = p.id
-LEFT JOIN answer a ON a.trial_id = t.id
 WHERE k.token_hash = :token_hash
 """
+_RUNNING = ", ".join(f"'{status}'" for status in RUNNING_STATUSES)
 # The reference path's order (service.studies.sessions.submit_answer): the participant's
 # activity first, then the answer; the same lock order on PostgreSQL.
-_TOUCH_PARTICIPANT = "UPDATE participant SET last_active_at = :now WHERE id = :participant_id"
-_INSERT_ANSWER = """
-INSERT INTO answer (trial_id, participant_id, ratings, watched_ms, dropped_frames,
-                    client_shown_at, client_answered_at, attention_passed, received_at)
-VALUES (:trial_id, :participant_id, {ratings}, :watched_ms, :dropped_frames,
-        :client_shown_at, :client_answered_at, :attention_passed, :received_at)
+_TOUCH_RUNNING_SESSION = f"""
+UPDATE participant SET last_active_at = :received_at
+WHERE id = :participant_id AND status = 'in_progress'
+  AND EXISTS (SELECT 1 FROM session_token
+              WHERE token_hash = :token_hash AND participant_id = :participant_id)
+  AND EXISTS (SELECT 1 FROM study WHERE study.id = participant.study_id
+                                    AND study.status IN ({_RUNNING}))
+RETURNING id
+"""
+_ANSWER_COLUMNS = """answer (trial_id, participant_id, ratings, watched_ms, dropped_frames,
+                    client_shown_at, client_answered_at, attention_passed, received_at)"""
+_ANSWER_VALUES = """:trial_id, :participant_id, {ratings}, :watched_ms, :dropped_frames,
+        :client_shown_at, :client_answered_at, :attention_passed, :received_at"""
+_INSERT_ANSWER = f"""
+INSERT INTO {_ANSWER_COLUMNS}
+VALUES ({_ANSWER_VALUES})
 ON CONFLICT (trial_id) DO NOTHING
 RETURNING id
 """
-# PostgreSQL: both in one statement (one round trip, atomic without a transaction of its own),
-# the update first still: the insert reads the updated row, so it runs after the update has
-# locked it. Only while the session is in progress: a session completed or abandoned since the
-# context was read gets no answer here (the reference path then answers).
-_TOUCH_AND_INSERT_ANSWER = """
-WITH touched AS (
-    UPDATE participant SET last_active_at = :received_at
-    WHERE id = :participant_id AND status = 'in_progress'
+_COUNT_ANSWERS = "SELECT count(*) FROM answer WHERE participant_id = :participant_id"
+# PostgreSQL: all three in one statement (one round trip, atomic without a transaction of its
+# own). The update runs first and locks the participant's row; the insert reads its result, so
+# a session completed, abandoned or revoked meanwhile gets no answer. The count reads the
+# statement's snapshot, from before the insert.
+_STORE_ANSWER = f"""
+WITH touched AS ({_TOUCH_RUNNING_SESSION}), inserted AS (
+    INSERT INTO {_ANSWER_COLUMNS}
+    SELECT {_ANSWER_VALUES} FROM touched
+    ON CONFLICT (trial_id) DO NOTHING
     RETURNING id
 )
-INSERT INTO answer (trial_id, participant_id, ratings, watched_ms, dropped_frames,
-                    client_shown_at, client_answered_at, attention_passed, received_at)
-SELECT :trial_id, touched.id, {ratings}, :watched_ms, :dropped_frames,
-       :client_shown_at, :client_answered_at, :attention_passed, :received_at
-FROM touched
-ON CONFLICT (trial_id) DO NOTHING
-RETURNING id
+SELECT (SELECT count(*) FROM inserted), ({_COUNT_ANSWERS})
 """
 _STIMULUS_KEY = """
 SELECT s.status, s.slug, s.created_at, m.gait_id
@@ -104,15 +118,14 @@ FROM stimulus m JOIN study s ON s.id = m.study_id
 WHERE m.id = :stimulus_id
 """
 # Sign-up. PostgreSQL serialises allocations on the study's row (as require_study does), locked
-# only once the study is known and held for three round trips: the facts read after the lock,
-# the one statement of every write, and the commit. SQLite's unit of work already holds the
-# database's write lock.
+# only once the study is known, with the facts read under it (``_CREATE_SIGN_UP_FACTS``), and
+# held for the one statement of every write and the commit. SQLite's unit of work already holds
+# the database's write lock.
 _STUDY = """
 SELECT id, slug, title, description, status, consent_text, instructions_text, items,
        attention_checks, abandon_after_s
 FROM study WHERE slug = :slug
 """
-_LOCK_STUDY = "SELECT status FROM study WHERE id = :study_id FOR UPDATE"
 _HAS_WORKER = """
 SELECT 1 FROM participant
 WHERE study_id = :study_id AND platform = :platform AND worker_id = :worker_id
@@ -122,8 +135,7 @@ SELECT 1 FROM participant
 WHERE study_id = :study_id AND status = 'in_progress' AND last_active_at < :cutoff
 LIMIT 1
 """
-# PostgreSQL: the four lookups in one statement, run after the lock (so with a snapshot that
-# sees every allocation committed before it), datasets and counts as JSON arrays.
+# PostgreSQL: the four lookups in one query, datasets and counts as JSON arrays.
 _SIGN_UP_FACTS = f"""
 SELECT EXISTS ({_HAS_WORKER}),
        EXISTS ({_HAS_STALE}),
@@ -133,6 +145,41 @@ SELECT EXISTS ({_HAS_WORKER}),
                              ORDER BY stimulus_id) AS TEXT)
         FROM stimulus_allocation WHERE study_id = :study_id)
 """
+# ... and the lock with them, in one round trip. A study's sign-ups queue on the lock (each holds
+# it until its commit), and every round trip under it also waits for a busy event loop to resume
+# the unit of work: lock, facts, writes and commit held it for about 10 ms under load. The lookups
+# must see every allocation committed before the lock was granted; one SQL statement reads with
+# the snapshot taken before it waited, but each statement of a VOLATILE PL/pgSQL function takes a
+# fresh one. So a function locks the row, then runs the lookups: created per connection in pg_temp
+# (``POSTGRES_CONNECTION_SETUP``) from the same SQL, so there is no schema object to migrate and
+# no second copy of the lookups. No row when the study is gone.
+_SIGN_UP_FACTS_PARAMETERS = {":study_id": "$1", ":platform": "$2", ":worker_id": "$3",
+                             ":cutoff": "$4"}
+_lookups_in_function = _SIGN_UP_FACTS
+for _name, _position in _SIGN_UP_FACTS_PARAMETERS.items():
+    _lookups_in_function = _lookups_in_function.replace(_name, _position)
+_CREATE_SIGN_UP_FACTS = f"""
+CREATE FUNCTION pg_temp.lane_sign_up_facts(integer, text, text, timestamptz)
+RETURNS TABLE (out_status text, out_has_worker boolean, out_has_stale boolean,
+               out_datasets text, out_counts text)
+LANGUAGE plpgsql VOLATILE AS $function$
+#variable_conflict use_column
+DECLARE
+    locked text;
+BEGIN
+    SELECT status INTO locked FROM study WHERE id = $1 FOR UPDATE;
+    IF NOT FOUND THEN
+        RETURN;
+    END IF;
+    RETURN QUERY SELECT locked, facts.* FROM ({_lookups_in_function}) AS facts;
+END
+$function$
+"""
+_LOCKED_SIGN_UP_FACTS = (
+    "SELECT * FROM pg_temp.lane_sign_up_facts(:study_id, :platform, :worker_id, :cutoff)"
+)
+# What every lane connection to PostgreSQL runs once, when it is opened.
+POSTGRES_CONNECTION_SETUP = (_CREATE_SIGN_UP_FACTS,)
 _DATASETS = "SELECT id, name, subset_size FROM dataset WHERE study_id = :study_id ORDER BY id"
 _COUNTS = """
 SELECT dataset_id, stimulus_id, n_allocated FROM stimulus_allocation
@@ -232,6 +279,12 @@ def _sql(connection: LaneConnection, text: str) -> str:
         # The study's items as their stored text on both databases: the caller parses each
         # distinct text once.
         found = found.replace("{items_text}", "CAST(s.items AS TEXT)" if postgres else "s.items")
+        found = found.replace(
+            "{trials_json}",
+            "CAST(json_agg(json_build_array(t.id, t.kind, t.attention_expected)) AS TEXT)"
+            if postgres else
+            "json_group_array(json_array(t.id, t.kind, json(t.attention_expected)))"
+        )
         _statements[(dialect, text)] = found
     return found
 
@@ -280,70 +333,59 @@ def _result_datetime(connection: LaneConnection, value: Any) -> datetime | None:
 
 
 @dataclass(frozen=True)
-class AnswerContext:
-    """What an answer needs to know, read in one query (``trial_id`` None: not this session's)."""
+class SessionFacts:
+    """What a session's answers need that never changes after its sign-up."""
 
     participant_id: int
-    participant_status: str
-    study_status: str
-    # The stored JSON text (parsed, and cached, by the caller).
+    # The study's items, their stored JSON text (parsed, and cached, by the caller).
     items: str
-    trial_id: int | None
-    trial_kind: str | None
-    attention_expected: dict[str, Any] | None
-    answered_already: bool
-    answered: int
-    total: int
+    # Trial id -> (kind, expected answer of an attention check, else None).
+    trials: dict[int, tuple[str, dict[str, Any] | None]]
 
 
-def answer_context(
-    connection: LaneConnection, token_hash: str, trial_id: int
-) -> AnswerContext | None:
-    """The token's participant, study and trial ``trial_id`` with its progress; None if unknown."""
-    row = _execute(
-        connection, _ANSWER_CONTEXT, {"token_hash": token_hash, "trial_id": trial_id}
-    ).fetchone()
+def session_facts(connection: LaneConnection, token_hash: str) -> SessionFacts | None:
+    """The session of token ``token_hash``: its participant, items and trials; None if unknown."""
+    row = _execute(connection, _SESSION_FACTS, {"token_hash": token_hash}).fetchone()
     if row is None:
         return None
-    return AnswerContext(
+    return SessionFacts(
         participant_id=int(row[0]),
-        participant_status=str(row[1]),
-        study_status=str(row[2]),
-        items=str(row[3]),
-        trial_id=None if row[4] is None else int(row[4]),
-        trial_kind=row[5],
-        attention_expected=_json(row[6]),
-        answered_already=row[7] is not None,
-        answered=int(row[9]),
-        total=int(row[8]),
+        items=str(row[1]),
+        trials={int(trial_id): (str(kind), expected)
+                for trial_id, kind, expected in _json(row[2]) or []},
     )
 
 
-def store_new_answer(connection: LaneConnection, values: dict[str, Any]) -> Callable[[], bool]:
-    """Mark the participant active and insert the answer; returns ``inserted``, to be called
-    after the commit: False if the trial had an answer already (a concurrent first answer won).
+def store_new_answer(
+    connection: LaneConnection, token_hash: str, values: dict[str, Any]
+) -> int | None:
+    """Mark the participant active and insert the answer, if the session of ``token_hash``
+    may still answer; returns how many answers the session has with this one, or None when
+    nothing was inserted: the session stopped being in progress, its token was revoked, its
+    study stopped running, or the trial had an answer already (a concurrent first answer won).
 
     ``values`` are the answer's columns as ``service.studies.sessions`` builds them (ratings as
-    a dict, datetimes aware). When ``inserted()`` is False at most the participant's
-    ``last_active_at`` was written, which the reference path that then answers writes too. On
-    PostgreSQL the two writes are one statement, which also writes nothing unless the session
-    is still in progress.
+    a dict, datetimes aware). When None is returned, at most the participant's
+    ``last_active_at`` was written, which the reference path that then answers writes too.
     """
     now = _bind_datetime(connection, values["received_at"])
-    postgres = connection.dialect.name == "postgresql"
-    if not postgres:
-        _execute(connection, _TOUCH_PARTICIPANT,
-                 {"now": now, "participant_id": values["participant_id"]})
     params = {
         **values,
+        "token_hash": token_hash,
         # json.dumps is what SQLAlchemy's JSON type writes on both databases: the same text.
         "ratings": json.dumps(values["ratings"]),
         "client_shown_at": _bind_datetime(connection, values["client_shown_at"]),
         "client_answered_at": _bind_datetime(connection, values["client_answered_at"]),
         "received_at": now,
     }
-    statement = _TOUCH_AND_INSERT_ANSWER if postgres else _INSERT_ANSWER
-    return _read_later(connection, _execute(connection, statement, params))
+    if connection.dialect.name == "postgresql":
+        inserted, answered_before = _execute(connection, _STORE_ANSWER, params).fetchone()
+        return int(answered_before) + 1 if inserted else None
+    if _execute(connection, _TOUCH_RUNNING_SESSION, params).fetchone() is None:
+        return None
+    if _execute(connection, _INSERT_ANSWER, params).fetchone() is None:
+        return None
+    return int(_execute(connection, _COUNT_ANSWERS, params).fetchone()[0])
 
 
 def _read_later(connection: LaneConnection, cursor: Any) -> Callable[[], bool]:
@@ -431,23 +473,23 @@ def sign_up_facts(
     """The four lookups of a sign-up to ``study``, under the allocation lock.
 
     PostgreSQL: locks the study's row (held until the unit of work ends), then reads the study's
-    status and the four lookups in one statement each. SQLite: the unit of work has held the
-    database's write lock since it began, so the status read with ``study`` is current."""
+    status and the four lookups, in one round trip (``_CREATE_SIGN_UP_FACTS``). SQLite: the
+    unit of work has held the database's write lock since it began, so the status read with
+    ``study`` is current."""
     study_id = study.id
     if connection.dialect.name == "postgresql":
-        locked = _execute(connection, _LOCK_STUDY, {"study_id": study_id}).fetchone()
-        if locked is None:
-            return SignUpFacts(False, False, [], [], None)
-        row = _execute(connection, _SIGN_UP_FACTS, {
+        row = _execute(connection, _LOCKED_SIGN_UP_FACTS, {
             "study_id": study_id, "platform": platform, "worker_id": worker_id,
             "cutoff": _bind_datetime(connection, cutoff),
         }).fetchone()
+        if row is None:
+            return SignUpFacts(False, False, [], [], None)
         return SignUpFacts(
-            has_worker=bool(row[0]),
-            has_stale_sessions=bool(row[1]),
-            datasets=[(int(d), str(name), int(k)) for d, name, k in _json(row[2]) or []],
-            counts=[(int(d), int(m), int(n)) for d, m, n in _json(row[3]) or []],
-            study_status=str(locked[0]),
+            has_worker=bool(row[1]),
+            has_stale_sessions=bool(row[2]),
+            datasets=[(int(d), str(name), int(k)) for d, name, k in _json(row[3]) or []],
+            counts=[(int(d), int(m), int(n)) for d, m, n in _json(row[4]) or []],
+            study_status=str(row[0]),
         )
     worker = _execute(connection, _HAS_WORKER,
                       {"study_id": study_id, "platform": platform, "worker_id": worker_id})
