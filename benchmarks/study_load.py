@@ -342,7 +342,9 @@ def median_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "vs_psiturk": None if psiturk is None else round(rate / psiturk, 2),
             "vs_psiturk_range": [min(ratios), max(ratios)] if ratios else None,
             "vs_anchors": None if anchors is None else round(rate / anchors, 2),
-            "answer_p99_ms": statistics.median(r["latency_ms"]["answer"]["p99"] for r in rows),
+            "answer_p99_ms": round(
+                statistics.median(r["latency_ms"]["answer"]["p99"] for r in rows), 1
+            ),
             "server_cpu_ms_per_participant": statistics.median(
                 r["server_cpu_ms_per_participant"] for r in rows
             ),
