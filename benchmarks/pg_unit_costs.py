@@ -64,12 +64,16 @@ async def _measure(participants: int, database: LaneDatabase) -> dict[str, Any]:
         pid = await database.run(lambda c: c.backend_pid, write=False)
         cpu: dict[str, float] = {"sign_up": 0.0, "answer": 0.0, "complete": 0.0, "select_1": 0.0}
         count: dict[str, int] = dict.fromkeys(cpu, 0)
+        # This process' own CPU per unit (the lane's Python and asyncpg), beside the backend's.
+        app_cpu: dict[str, float] = dict.fromkeys(cpu, 0.0)
 
         async def unit(kind: str, work: Callable[[Any], Any]) -> Any:
             before = process_cpu_seconds(pid)
+            app_before = time.thread_time()
             # As the lane runs them: an answer and a completion without a transaction of their
             # own (LaneDatabase.run's one_write), a sign-up and the baseline in one.
             result = await database.run(work, write=True, one_write=kind in ("answer", "complete"))
+            app_cpu[kind] += time.thread_time() - app_before
             cpu[kind] += process_cpu_seconds(pid) - before
             count[kind] += 1
             if result is None:
@@ -100,6 +104,7 @@ async def _measure(participants: int, database: LaneDatabase) -> dict[str, Any]:
             if index == 0:
                 started = time.perf_counter()  # the first participant warms the statements
                 cpu = dict.fromkeys(cpu, 0.0)
+                app_cpu = dict.fromkeys(cpu, 0.0)
                 count = dict.fromkeys(count, 0)
         seconds = time.perf_counter() - started
     finally:
@@ -112,6 +117,7 @@ async def _measure(participants: int, database: LaneDatabase) -> dict[str, Any]:
         "participants": measured,
         "answers_per_participant": count["answer"] / measured,
         "backend_cpu_ms_per_unit": per_unit,
+        "app_cpu_ms_per_unit": {k: 1000.0 * app_cpu[k] / count[k] for k in app_cpu if count[k]},
         "backend_cpu_ms_per_participant": 1000.0 * per_participant,
         "select_1_baseline_ms": per_unit["select_1"],
         "participant_in_select_1_units": 1000.0 * per_participant / per_unit["select_1"],
@@ -133,8 +139,9 @@ def main() -> int:
         figures = measure(args.participants, url)
     units = figures["backend_cpu_ms_per_unit"]
     print(f"PostgreSQL backend CPU, {figures['participants']} participants in process (no HTTP):")
+    app = figures["app_cpu_ms_per_unit"]
     for kind in ("sign_up", "answer", "complete", "select_1"):
-        print(f"  {kind:9s} {units[kind]:.3f} ms")
+        print(f"  {kind:9s} {units[kind]:.3f} ms   (this process: {app[kind]:.3f} ms)")
     print(
         f"  per participant {figures['backend_cpu_ms_per_participant']:.2f} ms "
         f"({figures['answers_per_participant']:.1f} answers) = "
