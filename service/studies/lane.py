@@ -23,21 +23,23 @@ rows both paths write.
 from __future__ import annotations
 
 import threading
+from collections import Counter
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
 
 import orjson
 
-from service.core.study.assignment import allocate
+from service.core.study.assignment import Allocation, allocate
 from service.core.study.design import Item, items_from_json, validate_ratings
 from service.db.models.study import RUNNING_STATUSES, ParticipantStatus, StudyStatus
 from service.db.repositories import lane as lane_repo
 from service.db.repositories.assignment import dataset_states_from, seeded_rng
+from service.errors import DemeanorError
 from service.studies import sessions
 from service.studies.tokens import hash_token, new_token
 
-__all__ = ["try_complete", "try_sign_up", "try_store_new_answer"]
+__all__ = ["try_complete", "try_sign_up", "try_sign_ups", "try_store_new_answer"]
 
 _IN_PROGRESS = ParticipantStatus.IN_PROGRESS.value
 
@@ -46,46 +48,78 @@ def try_sign_up(
     connection: lane_repo.LaneConnection, slug: str, sign_up: sessions.SignUp, now: datetime
 ) -> sessions.SessionView | None:
     """Allocate a new worker's session in study ``slug``, or None (nothing to keep)."""
-    if sessions.is_mturk_preview(sign_up):
-        return None
-    worker_id = sessions.check_sign_up(sign_up)  # Unprocessable: the reference answers it
+    views = try_sign_ups(connection, slug, [sign_up], now)
+    return None if views is None else views[0]
+
+
+def try_sign_ups(
+    connection: lane_repo.LaneConnection, slug: str, sign_ups: list[sessions.SignUp],
+    now: datetime,
+) -> list[sessions.SessionView | None] | None:
+    """Allocate the sessions of new workers in study ``slug``, under one lock: each one's view,
+    or None for each to hand on (a preview, a resume, the same worker twice in the group, an
+    invalid sign-up); None for all of them when the study takes none (closed, stale sessions to
+    release first). The allocations are computed one after another, each on the counts the ones
+    before it raised, as if they had come one at a time."""
+    views: list[sessions.SessionView | None] = [None] * len(sign_ups)
+    candidates: list[tuple[int, sessions.SignUp, str]] = []
+    for index, sign_up in enumerate(sign_ups):
+        if sessions.is_mturk_preview(sign_up):
+            continue
+        try:
+            candidates.append((index, sign_up, sessions.check_sign_up(sign_up)))
+        except DemeanorError:
+            continue  # Unprocessable: the reference answers it
+    if not candidates:
+        return views
     study = lane_repo.study_for_sign_up(connection, slug)
     if study is None or study.status != StudyStatus.OPEN.value:
         return None
     facts = lane_repo.sign_up_facts(
-        connection, study, sign_up.platform, worker_id,
+        connection, study, [(sign_up.platform, worker) for _, sign_up, worker in candidates],
         now - timedelta(seconds=study.abandon_after_s),
     )
     if facts.study_status != StudyStatus.OPEN.value:
         return None  # closed or paused meanwhile: the reference says so
-    if facts.has_worker:
-        return None  # a resume
     if facts.has_stale_sessions:
         return None  # the reference releases them first
     checks = list(study.attention_checks)
-    datasets = facts.datasets
-    states = dataset_states_from(datasets, facts.counts)
-    try:
-        allocation = allocate(states, len(checks), seeded_rng(None))
-    except ValueError:
-        return None  # the reference answers the conflict
-    token = new_token()
-    planned = sessions.planned_trials(allocation, checks)
-    trial_ids = lane_repo.add_participant(
-        connection,
-        sessions.participant_values(study.id, allocation.dataset_id, sign_up, worker_id),
-        hash_token(token),
-        planned,
-        list(allocation.stimulus_ids),
-        now,
-    )
-    trials = [
-        sessions.NewTrial(trial_id, position, row["kind"], row["stimulus_id"],
-                          row.get("attention_instruction"))
-        for position, (trial_id, row) in enumerate(zip(trial_ids, planned, strict=True))
-    ]
-    dataset_name = next(name for id_, name, _ in datasets if id_ == allocation.dataset_id)
-    return sessions.new_session_view(study, dataset_name, trials, token=token)
+    counts = list(facts.counts)
+    row_of = {stimulus_id: row for row, (_, stimulus_id, _) in enumerate(counts)}
+    taken = set(facts.existing_workers)  # a resume: the reference resumes it
+    rng = seeded_rng(None)
+    newcomers: list[lane_repo.Newcomer] = []
+    planned: list[tuple[int, str, list[dict[str, Any]], Allocation]] = []
+    for index, sign_up, worker_id in candidates:
+        if (sign_up.platform, worker_id) in taken:
+            continue
+        try:
+            allocation = allocate(dataset_states_from(facts.datasets, counts), len(checks), rng)
+        except ValueError:
+            continue  # the reference answers the conflict
+        taken.add((sign_up.platform, worker_id))
+        for stimulus_id, times in Counter(allocation.stimulus_ids).items():
+            dataset_id, _, n_allocated = counts[row_of[stimulus_id]]
+            counts[row_of[stimulus_id]] = (dataset_id, stimulus_id, n_allocated + times)
+        token = new_token()
+        trials = sessions.planned_trials(allocation, checks)
+        newcomers.append(lane_repo.Newcomer(
+            sessions.participant_values(study.id, allocation.dataset_id, sign_up, worker_id),
+            hash_token(token), trials, list(allocation.stimulus_ids),
+        ))
+        planned.append((index, token, trials, allocation))
+    written = lane_repo.add_participants(connection, newcomers, now)
+    names = {id_: name for id_, name, _ in facts.datasets}
+    for (index, token, trials, allocation), trial_ids in zip(planned, written, strict=True):
+        new_trials = [
+            sessions.NewTrial(trial_id, position, row["kind"], row["stimulus_id"],
+                              row.get("attention_instruction"))
+            for position, (trial_id, row) in enumerate(zip(trial_ids, trials, strict=True))
+        ]
+        views[index] = sessions.new_session_view(
+            study, names[allocation.dataset_id], new_trials, token=token
+        )
+    return views
 
 
 def try_store_new_answer(

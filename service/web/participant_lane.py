@@ -35,7 +35,8 @@ savepoint alone and is handed on, and a failed commit hands on every unit of the
 written nothing. On PostgreSQL each unit of work runs on the event loop on one of the lane's
 asyncpg connections (``service.db.awaiting``): every round trip, every wait for a row lock and
 the commit's wait for the WAL suspend that unit alone, and the loop serves the process' other
-requests meanwhile, whether the database is on this machine or another.
+requests meanwhile, whether the database is on this machine or another. A study's sign-ups
+there are allocated in groups under one lock (``LaneDatabase.sign_up``).
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ import logging
 import re
 import sqlite3
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from datetime import datetime
 from typing import Any, TypeVar, overload
 
 import orjson
@@ -85,6 +87,24 @@ _MAX_ID = 2**31 - 1
 # how long a unit of work waits for a row lock before the request goes to the reference path.
 LANE_POSTGRES_CONNECTIONS = 8
 _PG_LOCK_TIMEOUT = "2s"
+
+
+# PostgreSQL: at most this many sign-ups of one study share a unit of work, and at most this
+# many such units of a study run at once in a process (``LaneDatabase.sign_up``).
+MAX_GROUPED_SIGN_UPS = 32
+SIGN_UP_GROUPS_IN_FLIGHT = 2
+
+
+@dataclass(eq=False)
+class _SignUpQueue:
+    """A study's sign-ups in this process waiting for their group, and the tasks running the
+    groups (none when none is waiting)."""
+
+    loop: asyncio.AbstractEventLoop
+    waiting: list[tuple[sessions.SignUp, asyncio.Future[sessions.SessionView | None]]] = field(
+        default_factory=list
+    )
+    draining: set[asyncio.Task[None]] = field(default_factory=set)
 
 
 @dataclass(eq=False)
@@ -131,9 +151,14 @@ class LaneDatabase:
         self._slots_loop: asyncio.AbstractEventLoop | None = None
         self._closing: set[asyncio.Task[None]] = set()
         self._batch: _SqliteBatch | None = None
+        # PostgreSQL: per study slug, the sign-ups waiting for its next group (``sign_up``).
+        self._sign_up_queues: dict[str, _SignUpQueue] = {}
         # SQLite: how many batches were committed and how many units of work they carried.
         self.batches_committed = 0
         self.units_committed = 0
+        # PostgreSQL: how many sign-up groups ran and how many sign-ups they carried.
+        self.sign_up_groups = 0
+        self.sign_ups_grouped = 0
         self.served: dict[str, int] = dict.fromkeys(_ROUTES, 0)
         self.handed_on: dict[str, int] = dict.fromkeys(_ROUTES, 0)
 
@@ -217,6 +242,66 @@ class LaneDatabase:
             else:
                 self._close_later(connection)
         return result
+
+    @property
+    def groups_sign_ups(self) -> bool:
+        """Whether sign-ups go through ``sign_up`` (PostgreSQL) rather than one ``run`` each."""
+        return self._awaiting
+
+    async def sign_up(self, slug: str, request: sessions.SignUp) -> sessions.SessionView | None:
+        """PostgreSQL: ``request``'s sign-up to study ``slug``, allocated together with the
+        others of this process that wait for the study's lock meanwhile; its view, or None to
+        hand it on.
+
+        A study's sign-ups are serialised by its row lock, which each holds for a few round
+        trips, each waiting for a busy event loop to resume it: one holder at a time was the
+        limit of a study's sign-ups per second (BENCHMARKS.md). So at most
+        ``SIGN_UP_GROUPS_IN_FLIGHT`` units of work per study and process are under way (two: one
+        can wait at the lock, ready, while the other holds it); the sign-ups that arrive
+        meanwhile queue here, and the next unit takes up to ``MAX_GROUPED_SIGN_UPS`` of them
+        under one lock (``lane_cases.try_sign_ups``), the way group commit serves SQLite's
+        writes."""
+        loop = asyncio.get_running_loop()
+        queue = self._sign_up_queues.get(slug)
+        if queue is None or queue.loop is not loop:
+            queue = self._sign_up_queues[slug] = _SignUpQueue(loop)
+        future: asyncio.Future[sessions.SessionView | None] = loop.create_future()
+        queue.waiting.append((request, future))
+        if len(queue.draining) < SIGN_UP_GROUPS_IN_FLIGHT:
+            task = loop.create_task(self._drain_sign_ups(slug, queue))
+            queue.draining.add(task)  # held until done: the loop keeps only weak references
+            task.add_done_callback(queue.draining.discard)
+        # shield: a request cancelled meanwhile must not cancel its group's unit of work.
+        return await asyncio.shield(future)
+
+    async def _drain_sign_ups(self, slug: str, queue: _SignUpQueue) -> None:
+        group: list[tuple[sessions.SignUp, asyncio.Future[sessions.SessionView | None]]] = []
+        try:
+            while queue.waiting:
+                group = queue.waiting[:MAX_GROUPED_SIGN_UPS]
+                del queue.waiting[:MAX_GROUPED_SIGN_UPS]
+                requests = [request for request, _ in group]
+                now = utcnow()
+
+                def work(
+                    connection: LaneConnection, requests: list[sessions.SignUp] = requests,
+                    now: datetime = now,
+                ) -> list[sessions.SessionView | None] | None:
+                    return lane_cases.try_sign_ups(connection, slug, requests, now)
+
+                views = await self._awaiting_unit(work, True)
+                self.sign_up_groups += 1
+                self.sign_ups_grouped += len(group)
+                for (_, future), view in zip(group, views or [None] * len(group), strict=True):
+                    if not future.done():
+                        future.set_result(view)
+        finally:
+            # Only if this task failed or was cancelled (else all is done and none waits): hand
+            # on its group and whoever waits.
+            for _, future in group + queue.waiting:
+                if not future.done():
+                    future.set_result(None)
+            queue.waiting.clear()
 
     def _slots_of_this_loop(self) -> asyncio.Semaphore:
         # One semaphore per event loop (a test may run each unit of work in a loop of its own).
@@ -357,10 +442,16 @@ class LaneDatabase:
             _log.debug("closing the lane's broken connection failed", exc_info=True)
 
     async def aclose(self) -> None:
-        """Commit a batch that is due, close every idle connection, and wait for those being
-        closed after an error."""
+        """Commit a batch that is due, let the sign-up groups under way finish, close every idle
+        connection, and wait for those being closed after an error."""
         if self._batch is not None:  # its commit was due at the loop's next turn: now
             self._commit_batch(self._batch)
+        # PostgreSQL: the sign-up groups under way finish first (they hold connections).
+        loop = asyncio.get_running_loop()
+        draining = [task for queue in self._sign_up_queues.values() if queue.loop is loop
+                    for task in queue.draining]
+        if draining:
+            await asyncio.gather(*draining, return_exceptions=True)
         idle, self._idle = self._idle, []
         for connection in idle:
             connection.close()
@@ -463,9 +554,12 @@ class ParticipantLane:
             return None
         user_agent = _text(headers.get(b"user-agent"))
         request = sessions.SignUp(**sign_up.model_dump(), user_agent=user_agent)
-        view = await database.run(
-            lambda c: lane_cases.try_sign_up(c, slug, request, utcnow()), write=True
-        )
+        if database.groups_sign_ups:
+            view = await database.sign_up(slug, request)
+        else:
+            view = await database.run(
+                lambda c: lane_cases.try_sign_up(c, slug, request, utcnow()), write=True
+            )
         if view is None:
             return None
         # The view's fields are in SessionOut's order: the same bytes as the route's JSON

@@ -635,7 +635,7 @@ def test_a_sign_up_locks_the_study_only_for_its_facts_and_its_writes(
         study = lane_repo.study_for_sign_up(connection, slug)
         assert study is not None and study.status == "open"
         _set_status(app_state, slug, "closed")  # the researcher closes it meanwhile
-        facts = lane_repo.sign_up_facts(connection, study, "prolific", "LOCKED", cutoff)
+        facts = lane_repo.sign_up_facts(connection, study, [("prolific", "LOCKED")], cutoff)
         observed["status"] = facts.study_status
         with app_state.engine.connect() as other:  # the row is this unit's until it ends
             other.execute(text("SET lock_timeout = '50ms'"))
@@ -735,7 +735,7 @@ def test_a_sign_up_that_waited_for_the_lock_counts_what_the_holder_allocated(
     def read_facts(connection: Any) -> Any:
         study = lane_repo.study_for_sign_up(connection, slug)
         assert study is not None
-        return lane_repo.sign_up_facts(connection, study, "prolific", "WAITED", cutoff)
+        return lane_repo.sign_up_facts(connection, study, [("prolific", "WAITED")], cutoff)
 
     async def scenario() -> Any:
         try:
@@ -751,3 +751,102 @@ def test_a_sign_up_that_waited_for_the_lock_counts_what_the_holder_allocated(
     assert not errors, errors
     assert facts.study_status == "open"
     assert sorted(n for _, _, n in facts.counts)[-1] == 5, facts.counts
+
+
+def test_sign_ups_allocated_together_are_allocated_as_one_at_a_time(
+    lane: TestClient, slug: str
+) -> None:
+    """``try_sign_ups`` allocates a group under one lock, each sign-up on the counts the ones
+    before it raised: after C's three gaits (of six, three per session), A gets the other three
+    and B three more, so the counts end within one. Whoever the group cannot take is handed on
+    (None) without failing the rest: the same worker twice, a worker with a session already, an
+    MTurk preview, an MTurk sign-up without a worker id."""
+    from service.studies import lane as lane_cases
+    from service.studies import sessions
+    from service.web.participant_lane import LaneDatabase
+
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    known = _sign_up(lane, slug, "C").json()
+
+    def request(worker: str | None, **extra: Any) -> Any:
+        platform = extra.pop("platform", "prolific")
+        return sessions.SignUp(platform=platform, worker_id=worker, user_agent=None, **extra)
+
+    group = [request("A", prolific_session_id="A-s"), request("B"), request("A"), request("C"),
+             request("P", platform="mturk", assignment_id="ASSIGNMENT_ID_NOT_AVAILABLE"),
+             request(None, platform="mturk")]
+    database = LaneDatabase(app_state.engine)
+
+    async def scenario() -> Any:
+        try:
+            return await database.run(
+                lambda c: lane_cases.try_sign_ups(c, slug, group, datetime.now(UTC)), write=True
+            )
+        finally:
+            await database.aclose()
+
+    views = asyncio.run(scenario())
+    assert [view is not None for view in views] == [True, True, False, False, False, False]
+    gaits = {worker: {t["stimulus_id"] for t in session["trials"] if t["kind"] == "rating"}
+             for worker, session in (
+                 ("C", known),
+                 ("A", lane.get(f"/api/v1/sessions/{views[0].token}").json()),
+                 ("B", lane.get(f"/api/v1/sessions/{views[1].token}").json()))}
+    assert not gaits["A"] & gaits["C"]
+    for view, worker in ((views[0], "A"), (views[1], "B")):  # the rows are what the view says
+        read_back = lane.get(f"/api/v1/sessions/{view.token}").json()
+        assert [t["id"] for t in read_back["trials"]] == [t.id for t in view.trials], worker
+    with app_state.sessionmaker() as db:
+        rows = db.scalars(select(Participant).join(Study).where(Study.slug == slug)).all()
+        counts = db.execute(text("SELECT a.n_allocated FROM stimulus_allocation a JOIN study s"
+                                 " ON s.id = a.study_id WHERE s.slug = :s"), {"s": slug}
+                            ).scalars().all()
+    assert sorted(p.worker_id for p in rows) == ["A", "B", "C"]
+    assert next(p for p in rows if p.worker_id == "A").prolific_session_id == "A-s"
+    assert sorted(counts) == [1, 1, 1, 2, 2, 2]
+
+
+def test_concurrent_sign_ups_of_a_process_share_units_of_work_on_postgres(
+    lane: TestClient, slug: str, database_kind: str
+) -> None:
+    """PostgreSQL: sign-ups that arrive while the study's group is under way wait for the next
+    group, so two waves of 12 take two units of work; every one is served, the counts end
+    within one, and a sign-up cancelled while it waits does not stop the others (its own
+    allocation is kept, and released as abandoned later, as a lost reply's would be)."""
+    if database_kind != "postgres":
+        pytest.skip("SQLite's sign-ups share its group commit instead")
+    from service.studies import sessions
+    from service.web.participant_lane import LaneDatabase
+
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    database = LaneDatabase(app_state.engine)
+    assert database.groups_sign_ups
+
+    async def scenario() -> list[Any]:
+        try:
+            requests = [sessions.SignUp(platform="prolific", worker_id=f"G{k}", user_agent=None)
+                        for k in range(24)]
+            tasks = [asyncio.ensure_future(database.sign_up(slug, r)) for r in requests[:12]]
+            for _ in range(3):  # the first group starts and waits for its connection
+                await asyncio.sleep(0)
+            tasks += [asyncio.ensure_future(database.sign_up(slug, r)) for r in requests[12:]]
+            await asyncio.sleep(0)
+            tasks[17].cancel()  # waiting in the queue: its group still runs
+            return list(await asyncio.gather(*tasks, return_exceptions=True))
+        finally:
+            await database.aclose()
+
+    views = asyncio.run(scenario())
+    assert isinstance(views[17], asyncio.CancelledError)
+    served = [view for k, view in enumerate(views) if k != 17]
+    assert all(view is not None and view.token for view in served), served
+    # The twelve that came while the first group ran went together into the second.
+    assert (database.sign_up_groups, database.sign_ups_grouped) == (2, 24)
+    with app_state.sessionmaker() as db:
+        workers = db.scalars(select(Participant.worker_id).join(Study).where(
+            Study.slug == slug)).all()
+        counts = db.execute(text("SELECT a.n_allocated FROM stimulus_allocation a JOIN study s"
+                                 " ON s.id = a.study_id WHERE s.slug = :s"), {"s": slug}
+                            ).scalars().all()
+    assert sorted(workers) == sorted(f"G{k}" for k in range(24))  # the cancelled one too
+    assert max(counts) - min(counts) <= 1 and sum(counts) == 24 * 3

@@ -13,11 +13,12 @@ On PostgreSQL the lane's connections are asyncpg's, driven from these plain func
 statement is one round trip, so these functions send as few as the rules allow. An answer is one
 writing statement that also checks the session (after the first answer a process sees of it,
 whose facts are read first), a completion is its context and one writing statement, and neither
-needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). A sign-up reads the
-study, then locks its row and reads the four facts in one round trip (a function in
-``pg_temp``), and writes the participant, its token, its trials and the counters in one
-statement: the study's sign-ups queue on that lock, which is held for the facts' answer, the
-writes and the commit, where one statement per table held it for ten round trips. On SQLite
+needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). A group of sign-ups
+(those of one process waiting for the same study) reads the study, then locks its row and reads
+the four facts in one round trip (a function in ``pg_temp``), and writes the participants, their
+tokens, their trials and the counters in one statement: the study's sign-ups queue on that
+lock, which is held for the facts' answer, the writes and the commit, where one statement per
+table held it for ten round trips per sign-up. On SQLite
 every statement runs when executed, on a local file. Both drivers return JSON columns as text,
 parsed here.
 """
@@ -43,10 +44,11 @@ __all__ = [
     "AfterCommit",
     "CompletionContext",
     "LaneConnection",
+    "Newcomer",
     "SessionFacts",
     "SignUpFacts",
     "StudyRow",
-    "add_participant",
+    "add_participants",
     "completion_context",
     "mark_completed",
     "session_facts",
@@ -135,9 +137,17 @@ SELECT 1 FROM participant
 WHERE study_id = :study_id AND status = 'in_progress' AND last_active_at < :cutoff
 LIMIT 1
 """
-# PostgreSQL: the four lookups in one query, datasets and counts as JSON arrays.
+# PostgreSQL: which of a group's workers have a session already, as a JSON array of
+# ``[platform, worker_id]``.
+_EXISTING_WORKERS = """
+SELECT CAST(json_agg(json_build_array(platform, worker_id)) AS TEXT) FROM participant
+WHERE study_id = :study_id
+  AND (platform, worker_id) IN (SELECT * FROM unnest(CAST(:platforms AS TEXT[]),
+                                                     CAST(:worker_ids AS TEXT[])))
+"""
+# PostgreSQL: the four lookups in one query, the workers, datasets and counts as JSON arrays.
 _SIGN_UP_FACTS = f"""
-SELECT EXISTS ({_HAS_WORKER}),
+SELECT ({_EXISTING_WORKERS}),
        EXISTS ({_HAS_STALE}),
        (SELECT CAST(json_agg(json_build_array(id, name, subset_size) ORDER BY id) AS TEXT)
         FROM dataset WHERE study_id = :study_id),
@@ -153,14 +163,14 @@ SELECT EXISTS ({_HAS_WORKER}),
 # fresh one. So a function locks the row, then runs the lookups: created per connection in pg_temp
 # (``POSTGRES_CONNECTION_SETUP``) from the same SQL, so there is no schema object to migrate and
 # no second copy of the lookups. No row when the study is gone.
-_SIGN_UP_FACTS_PARAMETERS = {":study_id": "$1", ":platform": "$2", ":worker_id": "$3",
+_SIGN_UP_FACTS_PARAMETERS = {":study_id": "$1", ":platforms": "$2", ":worker_ids": "$3",
                              ":cutoff": "$4"}
 _lookups_in_function = _SIGN_UP_FACTS
 for _name, _position in _SIGN_UP_FACTS_PARAMETERS.items():
     _lookups_in_function = _lookups_in_function.replace(_name, _position)
 _CREATE_SIGN_UP_FACTS = f"""
-CREATE FUNCTION pg_temp.lane_sign_up_facts(integer, text, text, timestamptz)
-RETURNS TABLE (out_status text, out_has_worker boolean, out_has_stale boolean,
+CREATE FUNCTION pg_temp.lane_sign_up_facts(integer, text[], text[], timestamptz)
+RETURNS TABLE (out_status text, out_workers text, out_has_stale boolean,
                out_datasets text, out_counts text)
 LANGUAGE plpgsql VOLATILE AS $function$
 #variable_conflict use_column
@@ -176,7 +186,7 @@ END
 $function$
 """
 _LOCKED_SIGN_UP_FACTS = (
-    "SELECT * FROM pg_temp.lane_sign_up_facts(:study_id, :platform, :worker_id, :cutoff)"
+    "SELECT * FROM pg_temp.lane_sign_up_facts(:study_id, :platforms, :worker_ids, :cutoff)"
 )
 # What every lane connection to PostgreSQL runs once, when it is opened.
 POSTGRES_CONNECTION_SETUP = (_CREATE_SIGN_UP_FACTS,)
@@ -211,28 +221,51 @@ _TRIAL_IDS = "SELECT id FROM trial WHERE participant_id = :participant_id ORDER 
 _RAISE_COUNTS = """
 UPDATE stimulus_allocation SET n_allocated = n_allocated + :delta WHERE stimulus_id IN ({ids})
 """
-# PostgreSQL: a sign-up's every write in one statement (one round trip under the study's lock):
-# the participant, its token, its trials (unnested from arrays, in position order) and the
-# allocation counters; returns the trial ids in position order.
-_ADD_PARTICIPANT = f"""
-WITH new_participant AS ({_INSERT_PARTICIPANT}), new_token AS (
+# PostgreSQL: the writes of a group of sign-ups in one statement (one round trip under the
+# study's lock): the participants, their tokens, their trials (unnested from arrays, matched to
+# their participant by (platform, worker_id), unique in a study) and the allocation counters;
+# returns every trial with its participant's key, in position order.
+_ADD_PARTICIPANTS = """
+WITH incoming AS (
+    SELECT * FROM unnest(
+        CAST(:dataset_ids AS INTEGER[]), CAST(:platforms AS TEXT[]), CAST(:worker_ids AS TEXT[]),
+        CAST(:assignment_ids AS TEXT[]), CAST(:hit_ids AS TEXT[]),
+        CAST(:turk_submit_tos AS TEXT[]), CAST(:prolific_study_ids AS TEXT[]),
+        CAST(:prolific_session_ids AS TEXT[]), CAST(:statuses AS TEXT[]),
+        CAST(:user_agents AS TEXT[]), CAST(:token_hashes AS TEXT[])
+    ) AS i(dataset_id, platform, worker_id, assignment_id, hit_id, turk_submit_to,
+           prolific_study_id, prolific_session_id, status, user_agent, token_hash)
+), new_participants AS (
+    INSERT INTO participant (study_id, dataset_id, platform, worker_id, assignment_id, hit_id,
+                             turk_submit_to, prolific_study_id, prolific_session_id, status,
+                             user_agent, started_at, last_active_at)
+    SELECT :study_id, dataset_id, platform, worker_id, assignment_id, hit_id, turk_submit_to,
+           prolific_study_id, prolific_session_id, status, user_agent, :now, :now
+    FROM incoming
+    RETURNING id, platform, worker_id
+), new_tokens AS (
     INSERT INTO session_token (participant_id, token_hash, created_at)
-    SELECT id, :token_hash, :now FROM new_participant
+    SELECT p.id, i.token_hash, :now
+    FROM new_participants p JOIN incoming i USING (platform, worker_id)
 ), new_trials AS (
     INSERT INTO trial (participant_id, position, kind, stimulus_id, attention_instruction,
                        attention_expected)
     SELECT p.id, t.position, t.kind, t.stimulus_id, t.instruction, CAST(t.expected AS JSON)
-    FROM new_participant p,
-         unnest(CAST(:positions AS INTEGER[]), CAST(:kinds AS TEXT[]),
+    FROM unnest(CAST(:trial_platforms AS TEXT[]), CAST(:trial_worker_ids AS TEXT[]),
+                CAST(:positions AS INTEGER[]), CAST(:kinds AS TEXT[]),
                 CAST(:stimulus_ids AS INTEGER[]), CAST(:instructions AS TEXT[]),
-                CAST(:expected AS TEXT[])) AS t(position, kind, stimulus_id, instruction, expected)
-    RETURNING id, position
+                CAST(:expected AS TEXT[]))
+         AS t(platform, worker_id, position, kind, stimulus_id, instruction, expected)
+    JOIN new_participants p USING (platform, worker_id)
+    RETURNING id, participant_id, position
 ), raised AS (
     UPDATE stimulus_allocation SET n_allocated = n_allocated + r.delta
     FROM unnest(CAST(:raised_ids AS INTEGER[]), CAST(:raised_by AS INTEGER[])) AS r(id, delta)
     WHERE stimulus_allocation.stimulus_id = r.id
 )
-SELECT id FROM new_trials ORDER BY position
+SELECT p.platform, p.worker_id, t.id
+FROM new_trials t JOIN new_participants p ON p.id = t.participant_id
+ORDER BY t.participant_id, t.position
 """
 # Completion.
 _COMPLETION_CONTEXT = """
@@ -455,8 +488,9 @@ def study_for_sign_up(connection: LaneConnection, slug: str) -> StudyRow | None:
 class SignUpFacts:
     """What a sign-up decides on (see the module docstring)."""
 
-    # The worker has a session in this study already (a resume).
-    has_worker: bool
+    # The ``(platform, worker_id)`` of those asked about with a session in this study already
+    # (a resume).
+    existing_workers: frozenset[tuple[str, str]]
     # A session in progress was last active before the study's abandon cutoff (one to release).
     has_stale_sessions: bool
     # ``(id, name, subset_size)`` of the study's datasets, as the assignment repository's.
@@ -468,9 +502,10 @@ class SignUpFacts:
 
 
 def sign_up_facts(
-    connection: LaneConnection, study: StudyRow, platform: str, worker_id: str, cutoff: datetime
+    connection: LaneConnection, study: StudyRow, workers: list[tuple[str, str]], cutoff: datetime
 ) -> SignUpFacts:
-    """The four lookups of a sign-up to ``study``, under the allocation lock.
+    """The four lookups of sign-ups to ``study`` by ``workers`` (``(platform, worker_id)``),
+    under the allocation lock.
 
     PostgreSQL: locks the study's row (held until the unit of work ends), then reads the study's
     status and the four lookups, in one round trip (``_CREATE_SIGN_UP_FACTS``). SQLite: the
@@ -479,26 +514,32 @@ def sign_up_facts(
     study_id = study.id
     if connection.dialect.name == "postgresql":
         row = _execute(connection, _LOCKED_SIGN_UP_FACTS, {
-            "study_id": study_id, "platform": platform, "worker_id": worker_id,
+            "study_id": study_id,
+            "platforms": [platform for platform, _ in workers],
+            "worker_ids": [worker_id for _, worker_id in workers],
             "cutoff": _bind_datetime(connection, cutoff),
         }).fetchone()
         if row is None:
-            return SignUpFacts(False, False, [], [], None)
+            return SignUpFacts(frozenset(), False, [], [], None)
         return SignUpFacts(
-            has_worker=bool(row[1]),
+            existing_workers=frozenset((str(p), str(w)) for p, w in _json(row[1]) or []),
             has_stale_sessions=bool(row[2]),
             datasets=[(int(d), str(name), int(k)) for d, name, k in _json(row[3]) or []],
             counts=[(int(d), int(m), int(n)) for d, m, n in _json(row[4]) or []],
             study_status=str(row[0]),
         )
-    worker = _execute(connection, _HAS_WORKER,
-                      {"study_id": study_id, "platform": platform, "worker_id": worker_id})
+    existing = frozenset(
+        (platform, worker_id) for platform, worker_id in workers
+        if _execute(connection, _HAS_WORKER, {
+            "study_id": study_id, "platform": platform, "worker_id": worker_id,
+        }).fetchone() is not None
+    )
     stale = _execute(connection, _HAS_STALE,
                      {"study_id": study_id, "cutoff": _bind_datetime(connection, cutoff)})
     datasets = _execute(connection, _DATASETS, {"study_id": study_id})
     counts = _execute(connection, _COUNTS, {"study_id": study_id})
     return SignUpFacts(
-        has_worker=worker.fetchone() is not None,
+        existing_workers=existing,
         has_stale_sessions=stale.fetchone() is not None,
         datasets=[(int(d), str(name), int(k)) for d, name, k in datasets.fetchall()],
         # Integer columns come back as ints from sqlite3: the rows as they are.
@@ -507,40 +548,76 @@ def sign_up_facts(
     )
 
 
-def add_participant(
-    connection: LaneConnection,
-    participant: dict[str, Any],
-    token_hash: str,
-    trials: list[dict[str, Any]],
-    allocated: list[int],
-    now: datetime,
-) -> list[int]:
-    """Insert a participant (``participant``: its columns), its token and its ``trials`` (in
-    position order, each with kind and stimulus_id, attention checks with their instruction and
-    expected answer), and raise the allocation counter of each stimulus in ``allocated`` once
-    per occurrence; returns the trial ids in order. One statement on PostgreSQL."""
+@dataclass(frozen=True)
+class Newcomer:
+    """A new participant of a sign-up, as ``add_participants`` writes it."""
+
+    # Its columns (``service.studies.sessions.participant_values``), timestamps aside.
+    participant: dict[str, Any]
+    token_hash: str
+    # In position order, each with kind and stimulus_id, attention checks with their
+    # instruction and expected answer.
+    trials: list[dict[str, Any]]
+    # The stimuli whose allocation counters rise, once per occurrence.
+    allocated: list[int]
+
+
+def add_participants(
+    connection: LaneConnection, newcomers: list[Newcomer], now: datetime
+) -> list[list[int]]:
+    """Insert each newcomer (of one study): the participant, its token and its trials, and raise
+    the allocation counters; returns each one's trial ids in position order. One statement on
+    PostgreSQL, whatever the number of newcomers."""
+    if not newcomers:
+        return []
     stamp = _bind_datetime(connection, now)
-    if connection.dialect.name == "postgresql":
-        raised = Counter(allocated)
-        rows = _execute(connection, _ADD_PARTICIPANT, {
-            **participant, "now": stamp, "token_hash": token_hash,
-            "positions": list(range(len(trials))),
-            "kinds": [trial["kind"] for trial in trials],
-            "stimulus_ids": [trial["stimulus_id"] for trial in trials],
-            "instructions": [trial.get("attention_instruction") for trial in trials],
-            # json.dumps, as the other path writes the column: the same text.
-            "expected": [json.dumps(trial["attention_expected"])
-                         if "attention_expected" in trial else None for trial in trials],
-            "raised_ids": list(raised), "raised_by": list(raised.values()),
-        }).fetchall()
-        return [int(i) for (i,) in rows]
+    if connection.dialect.name != "postgresql":
+        return [_add_participant_sqlite(connection, newcomer, stamp) for newcomer in newcomers]
+    people = [newcomer.participant for newcomer in newcomers]
+    keys = [(person["platform"], person["worker_id"]) for person in people]
+    trials = [(key, position, trial) for key, newcomer in zip(keys, newcomers, strict=True)
+              for position, trial in enumerate(newcomer.trials)]
+    raised = Counter(stimulus for newcomer in newcomers for stimulus in newcomer.allocated)
+
+    def column(name: str) -> list[Any]:
+        return [person[name] for person in people]
+
+    rows = _execute(connection, _ADD_PARTICIPANTS, {
+        "study_id": people[0]["study_id"], "now": stamp,
+        "dataset_ids": column("dataset_id"), "platforms": column("platform"),
+        "worker_ids": column("worker_id"), "assignment_ids": column("assignment_id"),
+        "hit_ids": column("hit_id"), "turk_submit_tos": column("turk_submit_to"),
+        "prolific_study_ids": column("prolific_study_id"),
+        "prolific_session_ids": column("prolific_session_id"), "statuses": column("status"),
+        "user_agents": column("user_agent"),
+        "token_hashes": [newcomer.token_hash for newcomer in newcomers],
+        "trial_platforms": [key[0] for key, _, _ in trials],
+        "trial_worker_ids": [key[1] for key, _, _ in trials],
+        "positions": [position for _, position, _ in trials],
+        "kinds": [trial["kind"] for _, _, trial in trials],
+        "stimulus_ids": [trial["stimulus_id"] for _, _, trial in trials],
+        "instructions": [trial.get("attention_instruction") for _, _, trial in trials],
+        # json.dumps, as the other path writes the column: the same text.
+        "expected": [json.dumps(trial["attention_expected"])
+                     if "attention_expected" in trial else None for _, _, trial in trials],
+        "raised_ids": list(raised), "raised_by": list(raised.values()),
+    }).fetchall()
+    trial_ids: dict[tuple[str, str], list[int]] = {key: [] for key in keys}
+    for platform, worker_id, trial_id in rows:
+        trial_ids[(str(platform), str(worker_id))].append(int(trial_id))
+    return [trial_ids[key] for key in keys]
+
+
+def _add_participant_sqlite(
+    connection: LaneConnection, newcomer: Newcomer, stamp: Any
+) -> list[int]:
     participant_id = int(_execute(
-        connection, _INSERT_PARTICIPANT, {**participant, "now": stamp}
+        connection, _INSERT_PARTICIPANT, {**newcomer.participant, "now": stamp}
     ).fetchone()[0])
     _execute(connection, _INSERT_TOKEN,
-             {"participant_id": participant_id, "token_hash": token_hash, "now": stamp})
+             {"participant_id": participant_id, "token_hash": newcomer.token_hash, "now": stamp})
     ratings, checks = [], []
-    for position, trial in enumerate(trials):
+    for position, trial in enumerate(newcomer.trials):
         row = {"participant_id": participant_id, "position": position, **trial}
         if "attention_expected" in trial:
             checks.append({**row, "attention_expected": json.dumps(trial["attention_expected"])})
@@ -550,7 +627,7 @@ def add_participant(
         if rows:
             _cursor(connection).executemany(_sql(connection, text), rows)
     ids = _execute(connection, _TRIAL_IDS, {"participant_id": participant_id}).fetchall()
-    _raise_counts(connection, allocated, +1)
+    _raise_counts(connection, newcomer.allocated, +1)
     return [int(i) for (i,) in ids]
 
 
