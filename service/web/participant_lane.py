@@ -302,6 +302,12 @@ class LaneDatabase:
                 if not future.done():
                     future.set_result(None)
             queue.waiting.clear()
+            # The last one out drops the queue: a slug's queue lives only while it is used (a
+            # client posting to many made-up slugs must not grow this dict).
+            if queue.draining <= {asyncio.current_task()} and (
+                self._sign_up_queues.get(slug) is queue
+            ):
+                del self._sign_up_queues[slug]
 
     def _slots_of_this_loop(self) -> asyncio.Semaphore:
         # One semaphore per event loop (a test may run each unit of work in a loop of its own).

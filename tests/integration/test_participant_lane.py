@@ -850,3 +850,4 @@ def test_concurrent_sign_ups_of_a_process_share_units_of_work_on_postgres(
                             ).scalars().all()
     assert sorted(workers) == sorted(f"G{k}" for k in range(24))  # the cancelled one too
     assert max(counts) - min(counts) <= 1 and sum(counts) == 24 * 3
+    assert database._sign_up_queues == {}  # nothing kept per slug once its sign-ups are done
