@@ -30,7 +30,7 @@ from typing import Any
 
 import orjson
 
-from service.core.study.assignment import Allocation, allocate
+from service.core.study.assignment import allocate
 from service.core.study.design import Item, items_from_json, validate_ratings
 from service.db.models.study import RUNNING_STATUSES, ParticipantStatus, StudyStatus
 from service.db.repositories import lane as lane_repo
@@ -89,7 +89,8 @@ def try_sign_ups(
     taken = set(facts.existing_workers)  # a resume: the reference resumes it
     rng = seeded_rng(None)
     newcomers: list[lane_repo.Newcomer] = []
-    planned: list[tuple[int, str, list[dict[str, Any]], Allocation]] = []
+    # Per newcomer: its sign-up's index, its token and its dataset.
+    planned: list[tuple[int, str, int]] = []
     for index, sign_up, worker_id in candidates:
         if (sign_up.platform, worker_id) in taken:
             continue
@@ -102,23 +103,25 @@ def try_sign_ups(
             dataset_id, _, n_allocated = counts[row_of[stimulus_id]]
             counts[row_of[stimulus_id]] = (dataset_id, stimulus_id, n_allocated + times)
         token = new_token()
-        trials = sessions.planned_trials(allocation, checks)
         newcomers.append(lane_repo.Newcomer(
             sessions.participant_values(study.id, allocation.dataset_id, sign_up, worker_id),
-            hash_token(token), trials, list(allocation.stimulus_ids),
+            hash_token(token), sessions.planned_trials(allocation, checks),
+            list(allocation.stimulus_ids),
         ))
-        planned.append((index, token, trials, allocation))
+        planned.append((index, token, allocation.dataset_id))
     written = lane_repo.add_participants(connection, newcomers, now)
     names = {id_: name for id_, name, _ in facts.datasets}
-    for (index, token, trials, allocation), trial_ids in zip(planned, written, strict=True):
+    for (index, token, dataset_id), newcomer, trial_ids in zip(
+        planned, newcomers, written, strict=True
+    ):
         new_trials = [
             sessions.NewTrial(trial_id, position, row["kind"], row["stimulus_id"],
                               row.get("attention_instruction"))
-            for position, (trial_id, row) in enumerate(zip(trial_ids, trials, strict=True))
+            for position, (trial_id, row) in enumerate(
+                zip(trial_ids, newcomer.trials, strict=True)
+            )
         ]
-        views[index] = sessions.new_session_view(
-            study, names[allocation.dataset_id], new_trials, token=token
-        )
+        views[index] = sessions.new_session_view(study, names[dataset_id], new_trials, token=token)
     return views
 
 

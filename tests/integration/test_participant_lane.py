@@ -675,15 +675,21 @@ def test_a_sign_up_locks_the_study_only_for_its_facts_and_its_writes(
                                  ).one()
         trials = db.scalars(select(Trial).where(Trial.participant_id == participant.id)
                             .order_by(Trial.position)).all()
-        counted = db.execute(text("SELECT sum(n_allocated) FROM stimulus_allocation a "
-                                  "JOIN study s ON s.id = a.study_id WHERE s.slug = :s"),
-                             {"s": slug}).scalar_one()
+    counted = sum(_allocation_counts(app_state, slug))
     assert [t.id for t in trials] == [t.id for t in opened.trials]
     assert [t.position for t in trials] == [0, 1, 2, 3]
     checks = [t for t in trials if t.kind == "attention_check"]
     assert len(checks) == 1 and checks[0].attention_expected and checks[0].attention_instruction
     # Every gait shown once raised its counter once (the check shows one of them again).
     assert counted == sum(1 for t in trials if t.kind != "attention_check")
+
+
+def _allocation_counts(app_state: Any, slug: str) -> list[int]:
+    """``n_allocated`` of every gait of study ``slug``."""
+    with app_state.sessionmaker() as db:
+        return list(db.execute(text(
+            "SELECT a.n_allocated FROM stimulus_allocation a JOIN study s ON s.id = a.study_id"
+            " WHERE s.slug = :s"), {"s": slug}).scalars().all())
 
 
 def _set_status(app_state: Any, slug: str, status: str) -> None:
@@ -798,9 +804,7 @@ def test_sign_ups_allocated_together_are_allocated_as_one_at_a_time(
         assert [t["id"] for t in read_back["trials"]] == [t.id for t in view.trials], worker
     with app_state.sessionmaker() as db:
         rows = db.scalars(select(Participant).join(Study).where(Study.slug == slug)).all()
-        counts = db.execute(text("SELECT a.n_allocated FROM stimulus_allocation a JOIN study s"
-                                 " ON s.id = a.study_id WHERE s.slug = :s"), {"s": slug}
-                            ).scalars().all()
+    counts = _allocation_counts(app_state, slug)
     assert sorted(p.worker_id for p in rows) == ["A", "B", "C"]
     assert next(p for p in rows if p.worker_id == "A").prolific_session_id == "A-s"
     assert sorted(counts) == [1, 1, 1, 2, 2, 2]
@@ -845,9 +849,7 @@ def test_concurrent_sign_ups_of_a_process_share_units_of_work_on_postgres(
     with app_state.sessionmaker() as db:
         workers = db.scalars(select(Participant.worker_id).join(Study).where(
             Study.slug == slug)).all()
-        counts = db.execute(text("SELECT a.n_allocated FROM stimulus_allocation a JOIN study s"
-                                 " ON s.id = a.study_id WHERE s.slug = :s"), {"s": slug}
-                            ).scalars().all()
+    counts = _allocation_counts(app_state, slug)
     assert sorted(workers) == sorted(f"G{k}" for k in range(24))  # the cancelled one too
     assert max(counts) - min(counts) <= 1 and sum(counts) == 24 * 3
     assert database._sign_up_queues == {}  # nothing kept per slug once its sign-ups are done

@@ -16,11 +16,10 @@ whose facts are read first), a completion is its context and one writing stateme
 needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). A group of sign-ups
 (those of one process waiting for the same study) reads the study, then locks its row and reads
 the four facts in one round trip (a function in ``pg_temp``), and writes the participants, their
-tokens, their trials and the counters in one statement: the study's sign-ups queue on that
-lock, which is held for the facts' answer, the writes and the commit, where one statement per
-table held it for ten round trips per sign-up. On SQLite
-every statement runs when executed, on a local file. Both drivers return JSON columns as text,
-parsed here.
+tokens, their trials and the counters in one statement: the study's sign-ups queue on that lock,
+which is held for the facts' answer, the writes and the commit, where one statement per table
+held it for ten round trips per sign-up. On SQLite every statement runs when executed, on a
+local file. Both drivers return JSON columns as text, parsed here.
 """
 
 from __future__ import annotations
@@ -215,7 +214,8 @@ VALUES (:participant_id, :position, :kind, :stimulus_id)
 _INSERT_CHECK_TRIAL = """
 INSERT INTO trial (participant_id, position, kind, stimulus_id, attention_instruction,
                    attention_expected)
-VALUES (:participant_id, :position, :kind, :stimulus_id, :attention_instruction, {expected})
+VALUES (:participant_id, :position, :kind, :stimulus_id, :attention_instruction,
+        :attention_expected)
 """
 _TRIAL_IDS = "SELECT id FROM trial WHERE participant_id = :participant_id ORDER BY position"
 _RAISE_COUNTS = """
@@ -305,10 +305,6 @@ def _sql(connection: LaneConnection, text: str) -> str:
     if found is None:
         postgres = dialect == "postgresql"
         found = text.replace("{ratings}", "CAST(:ratings AS JSON)" if postgres else ":ratings")
-        found = found.replace(
-            "{expected}", "CAST(:attention_expected AS JSON)" if postgres
-            else ":attention_expected"
-        )
         # The study's items as their stored text on both databases: the caller parses each
         # distinct text once.
         found = found.replace("{items_text}", "CAST(s.items AS TEXT)" if postgres else "s.items")
