@@ -51,6 +51,7 @@ __all__ = [
     "GaitPayloadError",
     "ParsedBody",
     "gait_from_payload",
+    "in_metres",
     "parse_classify_body",
 ]
 
@@ -186,8 +187,28 @@ def gait_from_payload(
     if "joint_names" in obj:
         frames = _reorder(frames, obj["joint_names"], where=where)
     if "units" in obj:
-        frames = frames * _unit_factor(obj["units"], where=where)
-    return Gait(frames=frames, fps=fps_value, source="request")
+        factor = _unit_factor(obj["units"], where=where)
+        frames = in_metres(frames, factor, units=obj["units"], what=f"{where}joints")
+    # validate_frames has checked these very values are finite, and in_metres that the units
+    # did not overflow them: the Gait need not look at every value again.
+    return Gait(frames=frames, fps=fps_value, source="request", known_finite=True)
+
+
+def in_metres(frames: NDArray[np.float64], factor: float, *, units: Any, what: str) -> Any:
+    """``frames * factor``, or a GaitPayloadError naming the first finite value that the
+    factor overflows (coordinates far too large for the units stated); values that were not
+    finite before stay as they are, for the caller's own check to name."""
+    with np.errstate(over="ignore"):  # reported below, not as a warning in the server log
+        scaled = frames * factor
+    overflowed = ~np.isfinite(scaled) & np.isfinite(frames)
+    if overflowed.any():
+        t, j, c = np.argwhere(overflowed)[0].tolist()
+        raise GaitPayloadError(
+            f"{what} value {float(frames[t, j, c])!r} at frame {t}, joint {JOINT_NAMES[j]}, "
+            f"axis {'xyz'[c]} overflows in units {_show(units)} ({factor:g} m each); expected "
+            "coordinates in the units stated"
+        )
+    return scaled
 
 
 _JOINTS_KEY = b'"joints"'

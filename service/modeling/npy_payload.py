@@ -35,8 +35,9 @@ from service.core.gait import (
     Gait,
     GaitValidationError,
 )
+from service.core.gait.frame_kernels import finite_float64
 from service.modeling.gait_minimum import CLASSIFY_MINIMUM
-from service.modeling.gait_payload import UNIT_FACTORS, GaitPayloadError
+from service.modeling.gait_payload import UNIT_FACTORS, GaitPayloadError, in_metres
 
 __all__ = ["NPY_CONTENT_TYPE", "NPY_QUERY_PARAMETERS", "gait_from_npy", "query_fields"]
 
@@ -86,10 +87,19 @@ def gait_from_npy(body: bytes, query: Mapping[str, str], repeated: set[str]) -> 
         When the gait is shorter than ``CLASSIFY_MINIMUM``.
     """
     fps = _fps(query, repeated)
-    frames = _read_npy(body)
-    CLASSIFY_MINIMUM.check(frames.shape[0], fps)
+    array = _read_npy(body)
+    CLASSIFY_MINIMUM.check(array.shape[0], fps)
+    if "units" not in query and array.dtype.isnative and array.flags.c_contiguous:
+        # The common body: converted and checked for finiteness in one compiled pass (a
+        # non-finite value goes on to the path below, which says where it is).
+        converted = finite_float64(array)
+        if converted is not None:
+            return Gait(frames=converted, fps=fps, source="request", known_finite=True)
+    # The kernels want native float64 in C order; a little-endian float64 C array is one already.
+    frames = np.ascontiguousarray(array, dtype=np.float64)
     if "units" in query:
-        frames = frames * _units(query["units"], repeated)
+        factor = _units(query["units"], repeated)
+        frames = in_metres(frames, factor, units=query["units"], what="the .npy array")
     try:
         return Gait(frames=frames, fps=fps, source="request")
     except GaitValidationError as exc:
@@ -171,8 +181,8 @@ def _units(text: str, repeated: set[str]) -> float:
     return factor
 
 
-def _read_npy(body: bytes) -> NDArray[np.float64]:
-    """The (T, 16, 3) array of a ``.npy`` body, float64 (a read-only view when it already is)."""
+def _read_npy(body: bytes) -> NDArray[np.floating[Any]]:
+    """The (T, 16, 3) array of a ``.npy`` body: a read-only view of it, in the body's dtype."""
     if not body:
         raise GaitPayloadError(
             f"the body is empty; expected a .npy file of (frames, {N_JOINTS}, 3) float32 or "
@@ -219,9 +229,7 @@ def _read_npy(body: bytes) -> NDArray[np.float64]:
             f"and dtype {descr!r} need exactly {expected}"
         )
     flat = np.frombuffer(body, dtype=dtype, offset=data_start)
-    array = flat.reshape(shape[::-1]).transpose() if fortran_order else flat.reshape(shape)
-    # The kernels want native float64 in C order; a little-endian float64 C array is one already.
-    return np.ascontiguousarray(array, dtype=np.float64)
+    return flat.reshape(shape[::-1]).transpose() if fortran_order else flat.reshape(shape)
 
 
 @functools.lru_cache(maxsize=64)

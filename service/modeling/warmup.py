@@ -4,8 +4,9 @@ A fresh process pays for numba on first use: importing it (about half a second),
 kernel from the on-disk cache (a second or two for all of them), or compiling it (tens of seconds
 when there is no cache yet, e.g. the first run after an install). ``warm_up`` runs each kernel
 once on a small synthetic input, with the argument types a request uses (so the specialisations a
-request needs are the ones compiled): the features of a gait (``frame_kernels``), the JSON body
-scanner (``joint_scanner``) and the SVMs (``svm_kernel``).
+request needs are the ones compiled): the features of a gait (``frame_kernels``), the ``.npy``
+body's conversion (``npy_payload``), the JSON body scanner (``joint_scanner``) and the SVMs
+(``svm_kernel``).
 
 The web app starts it in a background thread when it starts (``start_warm_up``, from the
 /classify router's lifespan), so the server answers at once while the kernels load, and a model
@@ -38,6 +39,7 @@ def warm_up() -> None:
             return
         walk = _walk()
         _warm_features(walk)
+        _warm_npy_reader(walk)
         _warm_joint_scanner(walk)
         _warm_svm_kernel()
         _done.set()
@@ -80,6 +82,18 @@ def _warm_joint_scanner(walk: np.ndarray) -> None:
     from service.modeling.gait_payload import parse_classify_body
 
     parse_classify_body(orjson.dumps({"fps": 30.0, "joints": np.round(walk, 5).tolist()}))
+
+
+def _warm_npy_reader(walk: np.ndarray) -> None:
+    import io
+
+    from service.modeling.npy_payload import gait_from_npy
+
+    # Both dtypes a .npy body may carry: each is its own specialisation of the conversion.
+    for dtype in (np.float32, np.float64):
+        buffer = io.BytesIO()
+        np.save(buffer, walk.astype(dtype), allow_pickle=False)
+        gait_from_npy(buffer.getvalue(), {"fps": "30"}, set())
 
 
 def _warm_svm_kernel() -> None:

@@ -154,6 +154,21 @@ MALFORMED: dict[str, tuple[str, bytes, str]] = {
         npy(NAN),
         "the .npy array contains a non-finite value (nan) at frame 7, joint head, axis y",
     ),
+    "non-finite float32": (
+        "fps=30",
+        npy(NAN.astype(np.float32)),
+        "the .npy array contains a non-finite value (nan) at frame 7, joint head, axis y",
+    ),
+    "units overflowing a coordinate": (
+        "fps=30&units=1000",
+        npy(np.where(np.isnan(NAN), 1e306, NAN)),
+        "the .npy array value 1e+306 at frame 7, joint head, axis y overflows in units '1000'",
+    ),
+    "infinite, big-endian": (
+        "fps=30",
+        npy(np.where(np.isnan(NAN), -np.inf, NAN).astype(">f8")),
+        "the .npy array contains a non-finite value (-inf) at frame 7, joint head, axis y",
+    ),
     "fps missing": ("", npy(GOOD), "fps is missing"),
     "fps not a number": (
         "fps=fast",

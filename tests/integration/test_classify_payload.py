@@ -145,6 +145,13 @@ MALFORMED = {
     "joint names not strings": (_body(joint_names=list(range(16))), "joint_names is [0, 1,"),
     "unknown units": (_body(units="furlong"), "units is 'furlong'"),
     "negative units": (_body(units=-1), "units is -1"),
+    "units overflowing a coordinate": (
+        _body(
+            joints=np.where(np.arange(480).reshape(10, 16, 3) == 100, 1e306, 0.5).tolist(),
+            units=1000,
+        ),
+        "joints value 1e+306 at frame 2, joint spine, axis y overflows in units 1000",
+    ),
     "empty batch": (orjson.dumps({"gaits": []}), "gaits is a JSON array with no elements"),
     "batch item bad": (
         orjson.dumps({"gaits": [{"fps": 30, "joints": _frames().tolist()}, {"fps": 30}]}),

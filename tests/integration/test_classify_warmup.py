@@ -29,6 +29,7 @@ def _dispatchers() -> dict[str, Any]:
     return {
         "frame stage": frame_kernels._jit_frame_stage,
         "feature stage": frame_kernels._jit_feature_stage,
+        "npy conversion": frame_kernels._jit_to_float64,
         "json scanner": joint_scanner._compiled,
         "svm": svm_kernel._jit_evaluate,
     }
@@ -56,16 +57,17 @@ def test_requests_after_the_warm_up_compile_nothing_new(
         database_url=migrated_url, embedded_worker=False, data_dir=tmp_path, model_refresh_s=0
     )
     body = gait_body(n_frames=120, seed=2)
-    buffer = io.BytesIO()
-    np.save(buffer, np.array(body["joints"]))
     with TestClient(create_app(settings)) as client:
         assert client.post("/classify", json=body).status_code == 200
-        npy = client.post(
-            "/classify?fps=30",
-            content=buffer.getvalue(),
-            headers={"content-type": "application/x-npy"},
-        )
-        assert npy.status_code == 200, npy.text
+        for dtype in (np.float64, np.float32):
+            buffer = io.BytesIO()
+            np.save(buffer, np.array(body["joints"], dtype=dtype))
+            npy = client.post(
+                "/classify?fps=30",
+                content=buffer.getvalue(),
+                headers={"content-type": "application/x-npy"},
+            )
+            assert npy.status_code == 200, npy.text
     # The warm-up compiled the very specialisations that JSON and npy requests run.
     assert _signatures() == before
 

@@ -37,6 +37,7 @@ __all__ = [
     "N_VALUE_ROWS",
     "RULE_SLOTS",
     "VALUE_ROWS",
+    "finite_float64",
     "frame_values",
     "gait_features",
     "stride_and_cycle",
@@ -96,40 +97,57 @@ def _frame_values_py(
     accel: NDArray[np.float64],
     jerk: NDArray[np.float64],
 ) -> None:
-    """The loop that numba compiles; see ``frame_values``."""
+    """The loops that numba compiles; see ``frame_values``.
+
+    Every loop runs over the frames innermost, so that on a C-contiguous ``q`` each reads and
+    writes consecutive doubles and the compiler can vectorise it (SIMD keeps each value's own
+    operations and their order, so the results stay those of the numpy expressions)."""
     n_joints = q.shape[0]
     n_gaits = q.shape[2]
     n_frames = q.shape[3]
     neck, spine, head_j, root = _NECK, _SPINE, _HEAD, _ROOT
     lsh, rsh = _LEFT_SHOULDER, _RIGHT_SHOULDER
     lh, rh, lf, rf = _LEFT_HAND, _RIGHT_HAND, _LEFT_FOOT, _RIGHT_FOOT
+    # The bounding box's running extremes along forward, up and side, per frame.
+    box = np.empty((6, n_frames))
     for n in range(n_gaits):
+        # 1. volume: extents along forward (fx, 0, fz), up and side (-fz, 0, fx).
+        f_x = fx[n]
+        f_z = fz[n]
+        x = q[0, 0, n]
+        y = q[0, 1, n]
+        z = q[0, 2, n]
         for t in range(n_frames):
-            # 1. volume: extents along forward (fx, 0, fz), up and side (-fz, 0, fx).
-            f_x = fx[n, t]
-            f_z = fz[n, t]
-            x = q[0, 0, n, t]
-            y = q[0, 1, n, t]
-            z = q[0, 2, n, t]
-            a_hi = a_lo = x * f_x + z * f_z
-            s_hi = s_lo = z * f_x - x * f_z
-            y_hi = y_lo = y
-            for j in range(1, n_joints):
-                x = q[j, 0, n, t]
-                y = q[j, 1, n, t]
-                z = q[j, 2, n, t]
-                along = x * f_x + z * f_z
-                side = z * f_x - x * f_z
-                a_hi = max(a_hi, along)
-                a_lo = min(a_lo, along)
-                s_hi = max(s_hi, side)
-                s_lo = min(s_lo, side)
-                y_hi = max(y_hi, y)
-                y_lo = min(y_lo, y)
-            values[0, n, t] = ((a_hi - a_lo) * (y_hi - y_lo)) * (s_hi - s_lo)
+            along = x[t] * f_x[t] + z[t] * f_z[t]
+            side = z[t] * f_x[t] - x[t] * f_z[t]
+            box[0, t] = along
+            box[1, t] = along
+            box[2, t] = side
+            box[3, t] = side
+            box[4, t] = y[t]
+            box[5, t] = y[t]
+        for j in range(1, n_joints):
+            x = q[j, 0, n]
+            y = q[j, 1, n]
+            z = q[j, 2, n]
+            for t in range(n_frames):
+                along = x[t] * f_x[t] + z[t] * f_z[t]
+                side = z[t] * f_x[t] - x[t] * f_z[t]
+                box[0, t] = max(box[0, t], along)
+                box[1, t] = min(box[1, t], along)
+                box[2, t] = max(box[2, t], side)
+                box[3, t] = min(box[3, t], side)
+                box[4, t] = max(box[4, t], y[t])
+                box[5, t] = min(box[5, t], y[t])
+        volume = values[0, n]
+        for t in range(n_frames):
+            volume[t] = ((box[0, t] - box[1, t]) * (box[4, t] - box[5, t])) * (
+                box[2, t] - box[3, t]
+            )
 
-            # Cross products |a x b| = sqrt((c_x^2 + c_y^2) + c_z^2) and dot products
-            # (a_x b_x + a_y b_y) + a_z b_z, in that order.
+        # Cross products |a x b| = sqrt((c_x^2 + c_y^2) + c_z^2) and dot products
+        # (a_x b_x + a_y b_y) + a_z b_z, in that order.
+        for t in range(n_frames):
             nx, ny, nz = q[neck, 0, n, t], q[neck, 1, n, t], q[neck, 2, n, t]
             ux, uy, uz = q[lsh, 0, n, t] - nx, q[lsh, 1, n, t] - ny, q[lsh, 2, n, t] - nz
             wx, wy, wz = q[rsh, 0, n, t] - nx, q[rsh, 1, n, t] - ny, q[rsh, 2, n, t] - nz
@@ -137,6 +155,12 @@ def _frame_values_py(
             cy = uz * wx - ux * wz
             cz = ux * wy - uy * wx
             values[1, n, t] = math.sqrt((cx * cx + cy * cy) + cz * cz)
+            ex, ey, ez = ux - wx, uy - wy, uz - wz
+            values[6, n, t] = (ux * wx + uy * wy) + uz * wz
+            values[7, n, t] = -((wx * ex + wy * ey) + wz * ez)
+            values[8, n, t] = (ux * ex + uy * ey) + uz * ez
+        for t in range(n_frames):
+            nx, ny, nz = q[neck, 0, n, t], q[neck, 1, n, t], q[neck, 2, n, t]
             lhx, lhy, lhz = q[lh, 0, n, t], q[lh, 1, n, t], q[lh, 2, n, t]
             ax, ay, az = q[rh, 0, n, t] - lhx, q[rh, 1, n, t] - lhy, q[rh, 2, n, t] - lhz
             bx, by, bz = nx - lhx, ny - lhy, nz - lhz
@@ -144,6 +168,7 @@ def _frame_values_py(
             cy = az * bx - ax * bz
             cz = ax * by - ay * bx
             values[2, n, t] = math.sqrt((cx * cx + cy * cy) + cz * cz)
+        for t in range(n_frames):
             rx, ry, rz = q[root, 0, n, t], q[root, 1, n, t], q[root, 2, n, t]
             lfx, lfy, lfz = q[lf, 0, n, t], q[lf, 1, n, t], q[lf, 2, n, t]
             ax, ay, az = q[rf, 0, n, t] - lfx, q[rf, 1, n, t] - lfy, q[rf, 2, n, t] - lfz
@@ -152,6 +177,8 @@ def _frame_values_py(
             cy = az * bx - ax * bz
             cz = ax * by - ay * bx
             values[3, n, t] = math.sqrt((cx * cx + cy * cy) + cz * cz)
+        for t in range(n_frames):
+            nx, ny, nz = q[neck, 0, n, t], q[neck, 1, n, t], q[neck, 2, n, t]
             hx, hy, hz = q[head_j, 0, n, t] - nx, q[head_j, 1, n, t] - ny, q[head_j, 2, n, t] - nz
             kx, ky, kz = nx - q[spine, 0, n, t], ny - q[spine, 1, n, t], nz - q[spine, 2, n, t]
             cx = hy * kz - hz * ky
@@ -159,44 +186,57 @@ def _frame_values_py(
             cz = hx * ky - hy * kx
             values[4, n, t] = math.sqrt((cx * cx + cy * cy) + cz * cz)
             values[5, n, t] = math.sqrt(kx * kx + kz * kz)
-            ex, ey, ez = ux - wx, uy - wy, uz - wz
-            values[6, n, t] = (ux * wx + uy * wy) + uz * wz
-            values[7, n, t] = -((wx * ex + wy * ey) + wz * ez)
-            values[8, n, t] = (ux * ex + uy * ey) + uz * ez
             values[9, n, t] = -((hx * kx + hy * ky) + hz * kz)
             values[10, n, t] = ky
-            for k, joint in enumerate((rh, lh, rf, lf)):
-                dx = q[joint, 0, n, t] - rx
-                dy = q[joint, 1, n, t] - ry
-                dz = q[joint, 2, n, t] - rz
-                values[11 + k, n, t] = math.sqrt((dx * dx + dy * dy) + dz * dz)
+        for k, joint in enumerate((rh, lh, rf, lf)):
+            row = values[11 + k, n]
+            for t in range(n_frames):
+                dx = q[joint, 0, n, t] - q[root, 0, n, t]
+                dy = q[joint, 1, n, t] - q[root, 1, n, t]
+                dz = q[joint, 2, n, t] - q[root, 2, n, t]
+                row[t] = math.sqrt((dx * dx + dy * dy) + dz * dz)
 
         # 13-27: |D p|, |D^2 p|, |D^3 p| of the moving joints, the differences taken exactly as
         # successive np.diff calls take them (D^2 p[t] = D p[t+1] - D p[t]).
         for k in range(len(_MOVING)):
             joint = _MOVING[k]
+            px = q[joint, 0, n]
+            py = q[joint, 1, n]
+            pz = q[joint, 2, n]
             for t in range(n_frames - 1):
-                s1 = 0.0
-                s2 = 0.0
-                s3 = 0.0
-                for c in range(3):
-                    p0 = q[joint, c, n, t]
-                    p1 = q[joint, c, n, t + 1]
-                    d1 = p1 - p0
-                    s1 = s1 + d1 * d1
-                    if t + 2 < n_frames:
-                        p2 = q[joint, c, n, t + 2]
-                        d2 = (p2 - p1) - d1
-                        s2 = s2 + d2 * d2
-                        if t + 3 < n_frames:
-                            p3 = q[joint, c, n, t + 3]
-                            d3 = ((p3 - p2) - (p2 - p1)) - d2
-                            s3 = s3 + d3 * d3
-                speed[k, n, t] = math.sqrt(s1)
-                if t + 2 < n_frames:
-                    accel[k, n, t] = math.sqrt(s2)
-                    if t + 3 < n_frames:
-                        jerk[k, n, t] = math.sqrt(s3)
+                dx = px[t + 1] - px[t]
+                dy = py[t + 1] - py[t]
+                dz = pz[t + 1] - pz[t]
+                speed[k, n, t] = math.sqrt((dx * dx + dy * dy) + dz * dz)
+            for t in range(n_frames - 2):
+                dx = (px[t + 2] - px[t + 1]) - (px[t + 1] - px[t])
+                dy = (py[t + 2] - py[t + 1]) - (py[t + 1] - py[t])
+                dz = (pz[t + 2] - pz[t + 1]) - (pz[t + 1] - pz[t])
+                accel[k, n, t] = math.sqrt((dx * dx + dy * dy) + dz * dz)
+            for t in range(n_frames - 3):
+                dx = ((px[t + 3] - px[t + 2]) - (px[t + 2] - px[t + 1])) - (
+                    (px[t + 2] - px[t + 1]) - (px[t + 1] - px[t])
+                )
+                dy = ((py[t + 3] - py[t + 2]) - (py[t + 2] - py[t + 1])) - (
+                    (py[t + 2] - py[t + 1]) - (py[t + 1] - py[t])
+                )
+                dz = ((pz[t + 3] - pz[t + 2]) - (pz[t + 2] - pz[t + 1])) - (
+                    (pz[t + 2] - pz[t + 1]) - (pz[t + 1] - pz[t])
+                )
+                jerk[k, n, t] = math.sqrt((dx * dx + dy * dy) + dz * dz)
+
+
+def _to_float64_py(source: NDArray[Any], out: NDArray[np.float64]) -> int:
+    """out[...] = source as float64 (exact from float32); returns how many values are not
+    finite (x - x is 0 for a finite x, NaN for an infinity or a NaN)."""
+    values = source.reshape(source.size)
+    copied = out.reshape(out.size)
+    not_finite = 0
+    for i in range(values.size):
+        value = np.float64(values[i])
+        copied[i] = value
+        not_finite += (value - value) != 0.0
+    return not_finite
 
 
 # ---------------------------------------------------------------------------------------------
@@ -243,8 +283,30 @@ def _block_sum_py(a: NDArray[np.float64], start: int, n: int) -> float:
 def _pairwise_sum_py(a: NDArray[np.float64], start: int, n: int) -> float:
     """sum(a[start : start + n]) exactly as ``np.add.reduce`` adds a contiguous row: numpy's
     pairwise summation, blocks of at most 128 values (``_block_sum``) added up by halving the
-    row (each half a multiple of 8 long). The halving is numpy's recursion, unrolled onto an
-    explicit stack (numba's cache does not load recursive functions reliably)."""
+    row (each half a multiple of 8 long).
+
+    numba's cache does not load recursive functions reliably, so numpy's recursion is unrolled:
+    its first two levels as calls (``_pairwise_halves``), which cover rows of up to about 500
+    values (a 300-frame gait's) without the allocations of the explicit stack that deeper rows
+    take (``_pairwise_stack``)."""
+    if n <= 128:
+        return _jit_block_sum(a, start, n)
+    half = n // 2
+    half -= half % 8
+    return _jit_pairwise_halves(a, start, half) + _jit_pairwise_halves(a, start + half, n - half)
+
+
+def _pairwise_halves_py(a: NDArray[np.float64], start: int, n: int) -> float:
+    """The second level of ``_pairwise_sum``'s recursion; deeper levels run on a stack."""
+    if n <= 128:
+        return _jit_block_sum(a, start, n)
+    half = n // 2
+    half -= half % 8
+    return _jit_pairwise_stack(a, start, half) + _jit_pairwise_stack(a, start + half, n - half)
+
+
+def _pairwise_stack_py(a: NDArray[np.float64], start: int, n: int) -> float:
+    """``_pairwise_sum`` with numpy's recursion on an explicit stack, for any row length."""
     if n <= 128:
         return _jit_block_sum(a, start, n)
     # Frames of the unrolled recursion: a range, how far its two halves are, the left half's sum.
@@ -682,6 +744,7 @@ def _frame_stage_py(
     accel: NDArray[np.float64],
     jerk: NDArray[np.float64],
     sines: NDArray[np.float64],
+    components: NDArray[np.float64],
 ) -> None:
     """The heading (fx, fz: (N, T)) and ``_frame_values`` of ``frames`` (N, T, 16, 3), run on
     its (16, 3, N, T) view; and the numerators of the five angles lined up against their
@@ -691,7 +754,13 @@ def _frame_stage_py(
     n_gaits, n_frames = frames.shape[:2]
     for n in range(n_gaits):
         _jit_heading(frames, n, fx, fz)
-    _jit_frame_values(frames.transpose((2, 3, 0, 1)), fx, fz, values, speed, accel, jerk)
+    # The (16, 3, N, T) copy costs less than the frame values gain from its consecutive frames.
+    for n in range(n_gaits):
+        for t in range(n_frames):
+            for j in range(16):
+                for c in range(3):
+                    components[j, c, n, t] = frames[n, t, j, c]
+    _jit_frame_values(components, fx, fz, values, speed, accel, jerk)
     for n in range(n_gaits):
         for t in range(n_frames):
             shoulders = values[1, n, t]
@@ -770,7 +839,10 @@ _LEFT_HIP: Final = _J["left_hip"]
 _RIGHT_HIP: Final = _J["right_hip"]
 
 # Compiled versions, bound by ``_kernels()``; the kernels above call these names.
+_jit_to_float64: Any = None
 _jit_block_sum: Any = None
+_jit_pairwise_stack: Any = None
+_jit_pairwise_halves: Any = None
 _jit_pairwise_sum: Any = None
 _jit_row_mean: Any = None
 _jit_nan_min: Any = None
@@ -791,7 +863,8 @@ _build_lock = threading.Lock()
 
 def _kernels() -> None:
     """Compile (or load from numba's cache) every kernel of this module, callees first."""
-    global _jit_block_sum, _jit_pairwise_sum, _jit_row_mean, _jit_nan_min, _jit_nan_max
+    global _jit_to_float64, _jit_block_sum, _jit_pairwise_stack, _jit_pairwise_halves
+    global _jit_pairwise_sum, _jit_row_mean, _jit_nan_min, _jit_nan_max
     global _jit_sliding_min, _jit_sliding_min_nan, _jit_leg_length, _jit_heading
     global _jit_frame_values, _jit_foot_strikes
     global _jit_gait_cycle_fallback, _jit_gait_cycle, _jit_stride_and_cycle
@@ -812,7 +885,10 @@ def _kernels() -> None:
             except RuntimeError:  # no writable cache location: compile in every process
                 return numba.njit(**options)(function)
 
+        _jit_to_float64 = jit(_to_float64_py)
         _jit_block_sum = jit(_block_sum_py)
+        _jit_pairwise_stack = jit(_pairwise_stack_py)
+        _jit_pairwise_halves = jit(_pairwise_halves_py)
         _jit_pairwise_sum = jit(_pairwise_sum_py)
         _jit_row_mean = jit(_row_mean_py)
         # Inlined where called: a call per comparison would cost more than the comparison.
@@ -873,6 +949,15 @@ def frame_values(
     return values, speed, accel, jerk
 
 
+def finite_float64(source: NDArray[Any]) -> NDArray[np.float64] | None:
+    """A C-contiguous float64 copy of ``source`` (C-contiguous float32 or float64 in native
+    byte order), or None when a value is not finite: numpy's conversion and its finiteness
+    check (``validate_frames``) in one compiled pass, for a request's frames."""
+    _kernels()
+    out = np.empty(source.shape)
+    return None if _jit_to_float64(source, out) else out
+
+
 def _read_only(frames: NDArray[np.float64]) -> NDArray[np.float64]:
     """``frames`` as a C-contiguous, read-only float64 array: the one argument type the kernels
     are compiled for (a ``Gait``'s frames already are; anything else is copied or viewed)."""
@@ -897,6 +982,7 @@ class _Workspace:
         self.accel = np.empty((moving, n_gaits, max(n_frames - 2, 0)))
         self.jerk = np.empty((moving, n_gaits, max(n_frames - 3, 0)))
         self.angles = np.empty((5, n_gaits, n_frames))
+        self.components = np.empty((16, 3, n_gaits, n_frames))
         self.method = np.empty(n_gaits, dtype=np.int64)
         self.speed_inputs = np.zeros((2, n_gaits))
         self.fps_powers = np.empty(3)
@@ -932,7 +1018,7 @@ def gait_features(
     space = _workspaces.get((n_gaits, n_frames))
     _jit_frame_stage(
         frames, space.fx, space.fz, space.values, space.speed, space.accel, space.jerk,
-        space.sines,
+        space.sines, space.components,
     )  # fmt: skip
     np.arctan2(space.sines, space.cosines, out=space.angles)
     out = np.empty((n_gaits, 29))

@@ -7,7 +7,7 @@ order of ``JOINT_NAMES``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -58,7 +58,9 @@ class GaitValidationError(ValueError):
     """A gait's frames or frame rate are not acceptable; the message says what and why."""
 
 
-def validate_frames(frames: Any, fps: Any) -> tuple[NDArray[np.float64], float]:
+def validate_frames(
+    frames: Any, fps: Any, *, known_finite: bool = False
+) -> tuple[NDArray[np.float64], float]:
     """Check and convert frames and fps in one vectorised pass.
 
     Parameters
@@ -67,6 +69,10 @@ def validate_frames(frames: Any, fps: Any) -> tuple[NDArray[np.float64], float]:
         Joint positions in metres, y up, in the order of ``JOINT_NAMES``.
     fps : float
         Capture rate in frames per second.
+    known_finite : bool
+        The caller has already checked that every value is finite (a reader that converted
+        the values in a compiled pass, ``frame_kernels.finite_float64``): that check, a pass
+        over the whole array, is skipped. Everything else is still checked.
 
     Returns
     -------
@@ -107,13 +113,14 @@ def validate_frames(frames: Any, fps: Any) -> tuple[NDArray[np.float64], float]:
         raise GaitValidationError(
             f"joints has {n_frames} frames; expected at most {MAX_FRAMES}"
         )
-    finite = np.isfinite(array)
-    if not finite.all():
-        t, j, c = np.argwhere(~finite)[0]
-        raise GaitValidationError(
-            f"joints contains a non-finite value ({array[t, j, c]!r}) at frame {t}, "
-            f"joint {JOINT_NAMES[j]}, axis {'xyz'[c]}; expected finite numbers"
-        )
+    if not known_finite:
+        finite = np.isfinite(array)
+        if not finite.all():
+            t, j, c = np.argwhere(~finite)[0]
+            raise GaitValidationError(
+                f"joints contains a non-finite value ({array[t, j, c]!r}) at frame {t}, "
+                f"joint {JOINT_NAMES[j]}, axis {'xyz'[c]}; expected finite numbers"
+            )
     array = np.ascontiguousarray(array)
     array.setflags(write=False)
     return array, fps_value
@@ -124,16 +131,18 @@ class Gait:
     """A walk: ``frames`` (T x 16 x 3, float64, metres, y up), ``fps`` and where it came from.
 
     Constructing one validates it (see ``validate_frames``); the frames are stored read-only so a
-    gait can be shared between threads and caches without copies.
+    gait can be shared between threads and caches without copies. ``known_finite=True`` is for
+    a reader that has already checked every value is finite (``validate_frames``).
     """
 
     frames: NDArray[np.float64]
     fps: float
     source: str = ""
     metadata: dict[str, Any] = field(default_factory=dict)
+    known_finite: InitVar[bool] = False
 
-    def __post_init__(self) -> None:
-        frames, fps = validate_frames(self.frames, self.fps)
+    def __post_init__(self, known_finite: bool) -> None:
+        frames, fps = validate_frames(self.frames, self.fps, known_finite=known_finite)
         object.__setattr__(self, "frames", frames)
         object.__setattr__(self, "fps", fps)
 

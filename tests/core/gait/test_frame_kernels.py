@@ -9,9 +9,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from service.core.gait import JOINT_INDEX
+from service.core.gait import JOINT_INDEX, Gait, GaitValidationError
 from service.core.gait.footstrikes import heading_xz
-from service.core.gait.frame_kernels import N_VALUE_ROWS, VALUE_ROWS, frame_values
+from service.core.gait.frame_kernels import (
+    N_VALUE_ROWS,
+    VALUE_ROWS,
+    finite_float64,
+    frame_values,
+)
 
 J = JOINT_INDEX
 MOVING = ("right_hand", "left_hand", "head", "right_foot", "left_foot")
@@ -82,3 +87,37 @@ def test_two_frames_have_no_acceleration_or_jerk_samples() -> None:
     assert speed.shape == (5, 2, 1)
     assert accel.shape == (5, 2, 0)
     assert jerk.shape == (5, 2, 0)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_finite_float64_is_numpys_conversion_and_finds_every_non_finite_value(
+    dtype: type[np.floating],
+) -> None:
+    rng = np.random.default_rng(7)
+    # Magnitudes over many orders, within float32's range: each must convert exactly.
+    source = rng.normal(size=(40, 16, 3)) * 10.0 ** rng.integers(-30, 37, size=(40, 16, 3))
+    source = source.astype(dtype)
+    source.setflags(write=False)  # a request's frames are a read-only view of its body
+    converted = finite_float64(source)
+    assert converted is not None and converted.dtype == np.float64
+    assert converted.flags.c_contiguous and converted.flags.writeable
+    np.testing.assert_array_equal(converted, source.astype(np.float64))
+    for value in (np.nan, np.inf, -np.inf):
+        for index in [(0, 0, 0), (39, 15, 2), (17, 9, 1)]:
+            bad = source.copy()
+            bad[index] = value
+            assert finite_float64(bad) is None, (value, index)
+
+
+def test_known_finite_skips_only_the_finiteness_check() -> None:
+    frames = np.zeros((3, 16, 3))
+    frames[1, 2, 0] = np.nan
+    with pytest.raises(GaitValidationError, match="non-finite value"):
+        Gait(frames=frames, fps=30.0)
+    # The caller vouches for the values (finite_float64 checked them): they are not looked at.
+    assert Gait(frames=frames, fps=30.0, known_finite=True).n_frames == 3
+    # Everything else is still checked.
+    with pytest.raises(GaitValidationError, match="shape"):
+        Gait(frames=np.zeros((3, 15, 3)), fps=30.0, known_finite=True)
+    with pytest.raises(GaitValidationError, match="fps"):
+        Gait(frames=np.zeros((3, 16, 3)), fps=0.0, known_finite=True)
