@@ -31,6 +31,11 @@ the 17 significant digits of float64 instead (a 2.5x larger body).
 
 Goal (issue 4): /classify at 70 % or more of the floor's requests per second.
 
+``--compare-with CHECKOUT`` starts a second server from another checkout of this repository
+(``git worktree add /tmp/before HEAD~1``, say) on the same database and alternates the two
+servers round by round, so that an A/B of two revisions sees the same machine load: on these
+shared machines the floor itself moves by a third from one hour to the next.
+
 Run from the repository root: ``.venv/bin/python benchmarks/classify.py``. The last line printed
 is one JSON object of the figures.
 """
@@ -137,7 +142,9 @@ def free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def start_server(url: str, data_dir: Path, port: int) -> subprocess.Popen[bytes]:
+def start_server(
+    url: str, data_dir: Path, port: int, root: Path = REPO_ROOT
+) -> subprocess.Popen[bytes]:
     env = {
         **os.environ,
         "DEMEANOR_DATABASE_URL": url,
@@ -153,7 +160,8 @@ def start_server(url: str, data_dir: Path, port: int) -> subprocess.Popen[bytes]
         sys.executable, "-m", "service", "serve", "--host", "127.0.0.1", "--port", str(port),
         "--no-demo", "--no-access-log",
     ]  # fmt: skip
-    process = subprocess.Popen(command, cwd=REPO_ROOT, env=env)
+    # `python -m service` in `root` runs that checkout's code (its folder comes first on the path).
+    process = subprocess.Popen(command, cwd=root, env=env)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         if process.poll() is not None:
@@ -328,42 +336,51 @@ def main() -> int:
         default="float32",
         help="dtype of the .npy body's array",
     )
+    parser.add_argument(
+        "--compare-with",
+        type=Path,
+        metavar="CHECKOUT",
+        help="also start the server of another checkout of this repository (e.g. a `git "
+        "worktree add` of an earlier commit) on the same database, and alternate the two "
+        "servers round by round: an A/B of two revisions under the same machine load",
+    )
     args = parser.parse_args()
+    roots = {"this checkout": REPO_ROOT}
+    if args.compare_with is not None:
+        compared = args.compare_with.resolve()
+        if not (compared / "service" / "__main__.py").is_file():
+            parser.error(f"--compare-with {compared}: not a checkout of this repository")
+        roots["compared"] = compared
 
     frames = gait_frames(args.frames)
     bodies = {
         "json": (gait_body(frames, None if args.full_precision else 5), "application/json", ""),
         "npy": (npy_body(np.round(frames, 5), args.npy_dtype), NPY_TYPE, "?fps=30"),
     }
-    runs: dict[tuple[str, str], list[dict[str, Any]]] = {
-        (name, path): [] for name in bodies for path in (FLOOR, "/classify")
+    runs: dict[tuple[str, str, str], list[dict[str, Any]]] = {
+        (label, name, path): []
+        for label in roots
+        for name in bodies
+        for path in (FLOOR, "/classify")
     }
     with tempfile.TemporaryDirectory(prefix="demeanor-bench-classify-") as folder:
         data_dir = Path(folder)
         url = f"sqlite:///{data_dir / 'bench.db'}"
         migrate(url)
         version_id = store_model(url)
-        port = free_port()
-        server = start_server(url, data_dir, port)
+        servers: dict[str, tuple[subprocess.Popen[bytes], str]] = {}
         try:
-            base = f"http://127.0.0.1:{port}"
-            answers = []
-            for body, content_type, query in bodies.values():
-                check = httpx.post(
-                    f"{base}/classify{query}",
-                    content=body,
-                    headers={"content-type": content_type},
-                    timeout=60,
+            for label, root in roots.items():
+                port = free_port()
+                servers[label] = (
+                    start_server(url, data_dir, port, root),
+                    f"http://127.0.0.1:{port}",
                 )
-                check.raise_for_status()
-                if check.json()["model"]["id"] != version_id:
-                    raise RuntimeError(f"the server answered with model {check.json()['model']}")
-                answers.append(check.json()["level"])
-            if len(set(answers)) != 1:
-                raise RuntimeError(f"the JSON and npy bodies got different levels: {answers}")
+                check_answers(servers[label][1], bodies, version_id)
             for round_index in range(args.rounds + 1):
                 warm = round_index == 0  # the first pass is the warm-up, not measured
-                for (name, path), pair_runs in runs.items():
+                for (label, name, path), pair_runs in runs.items():
+                    server, base = servers[label]
                     body, content_type, query = bodies[name]
                     kwargs: dict[str, Any] = {
                         "clients": args.clients,
@@ -384,10 +401,18 @@ def main() -> int:
                             )
                         )
         finally:
-            server.terminate()
-            server.wait(timeout=30)
+            for server, _ in servers.values():
+                server.terminate()
+                server.wait(timeout=30)
 
-    pairs = {name: pair_figures(runs[(name, FLOOR)], runs[(name, "/classify")]) for name in bodies}
+    by_server = {
+        label: {
+            name: pair_figures(runs[(label, name, FLOOR)], runs[(label, name, "/classify")])
+            for name in bodies
+        }
+        for label in roots
+    }
+    pairs = by_server["this checkout"]
     figures = {
         "benchmark": "classify",
         "frames": args.frames,
@@ -399,6 +424,9 @@ def main() -> int:
         "rounds": args.rounds,
         "requests_per_round": args.requests,
         "bodies": pairs,
+        "compared": None
+        if args.compare_with is None
+        else {"checkout": str(roots["compared"]), "bodies": by_server["compared"]},
         "goal_ratio": 0.70,
         "meets_goal": {name: pair["meets_goal"] for name, pair in pairs.items()},
         "machine": {
@@ -411,6 +439,33 @@ def main() -> int:
         f"{args.frames} frames; {args.clients} {args.client} clients, {args.rounds} rounds x "
         f"{args.requests} requests per endpoint and body; load average {os.getloadavg()[0]:.2f}"
     )
+    for label, server_pairs in by_server.items():
+        if len(by_server) > 1:
+            print(f"== {label}: {roots[label]}")
+        print_pairs(server_pairs, bodies)
+    print(json.dumps(figures))
+    return 0
+
+
+def check_answers(base: str, bodies: dict[str, tuple[bytes, str, str]], version_id: int) -> None:
+    """Both bodies answer 200, with the stored model and the same level."""
+    answers = []
+    for body, content_type, query in bodies.values():
+        check = httpx.post(
+            f"{base}/classify{query}",
+            content=body,
+            headers={"content-type": content_type},
+            timeout=60,
+        )
+        check.raise_for_status()
+        if check.json()["model"]["id"] != version_id:
+            raise RuntimeError(f"the server answered with model {check.json()['model']}")
+        answers.append(check.json()["level"])
+    if len(set(answers)) != 1:
+        raise RuntimeError(f"the JSON and npy bodies got different levels: {answers}")
+
+
+def print_pairs(pairs: dict[str, Any], bodies: dict[str, tuple[bytes, str, str]]) -> None:
     for name, pair in pairs.items():
         body, content_type, _ = bodies[name]
         print(f"{name} body ({content_type}, {len(body):,} bytes):")
@@ -432,8 +487,6 @@ def main() -> int:
             + ("" if cpu_ratio is None else f"; by server CPU per request: {100 * cpu_ratio:.1f} %")
             + ("; goal met" if pair["meets_goal"] else "; goal NOT met")
         )
-    print(json.dumps(figures))
-    return 0
 
 
 if __name__ == "__main__":
