@@ -60,6 +60,7 @@ sys.path.insert(0, str(REPO_ROOT))
 
 from scratch_postgres import scratch_database  # noqa: E402  (the module beside this script)
 
+from service.simulation import http_client  # noqa: E402
 from service.simulation.http_client import HttpClient, TransportError  # noqa: E402
 from service.simulation.local_server import (  # noqa: E402
     free_port,
@@ -390,7 +391,7 @@ def measure(backend: str, participants: int, concurrency: int, *,
         run = _Run(server.url, participants, concurrency, max_seconds)
         cpu_before = server.cpu_seconds()
         client_before = time.process_time()
-        seconds = asyncio.run(run.run())
+        seconds = http_client.run(run.run())
         client_cpu = time.process_time() - client_before
         server_cpu = server.cpu_seconds() - cpu_before
         server.stop()

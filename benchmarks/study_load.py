@@ -42,7 +42,6 @@ printed is one JSON object with every figure.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import os
 import platform
@@ -63,6 +62,7 @@ from sqlalchemy import func, select  # noqa: E402
 
 from service.db.engine import make_engine, make_sessionmaker, session_scope  # noqa: E402
 from service.db.models.study import Answer, Participant, StimulusAllocation  # noqa: E402
+from service.simulation import http_client  # noqa: E402
 from service.simulation.crowd import REQUEST_KINDS, CrowdConfig, run_crowd  # noqa: E402
 from service.simulation.local_server import LocalServer  # noqa: E402
 
@@ -118,7 +118,7 @@ def warm_up(servers: list[LocalServer], participants: int, seed: int,
     config = CrowdConfig(urls=tuple(s.url for s in servers), study="demo",
                          participants=participants, concurrency=8, seed=seed + 10_000)
     started = time.perf_counter()
-    report = asyncio.run(run_crowd(config))
+    report = http_client.run(run_crowd(config))
     known_clips.update(report.clips)
     print(f"warm-up: {report.sessions_completed} participants in "
           f"{time.perf_counter() - started:.1f} s (not counted); the crowd knows "
@@ -168,7 +168,7 @@ def run_one(backend: str, url: str, servers: list[LocalServer], participants: in
     cpu_before = sum(s.cpu_seconds() for s in servers)
     load_before = os.getloadavg()[0]
     client_before = time.process_time()
-    report = asyncio.run(run_crowd(config))
+    report = http_client.run(run_crowd(config))
     client_cpu = time.process_time() - client_before
     known_clips.update(report.clips)
     server_cpu = sum(s.cpu_seconds() for s in servers) - cpu_before

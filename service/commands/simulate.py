@@ -9,10 +9,10 @@ unexpectedly or a started session did not complete.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 from typing import Any
 
+from service.simulation import http_client
 from service.simulation.answer_model import CrowdModel
 from service.simulation.crowd import CrowdConfig, CrowdReport, check_loopback_url, run_crowd
 
@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         platform=args.platform,
         max_seconds=args.max_seconds,
     )
-    report = asyncio.run(run_crowd(config))
+    report = http_client.run(run_crowd(config))
     print(format_summary(report))
     print(json.dumps(report.summary()))
     ok = report.failed == 0 and report.sessions_completed == report.participants

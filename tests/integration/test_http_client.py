@@ -18,6 +18,7 @@ from urllib.parse import parse_qs
 import pytest
 import uvicorn
 
+from service.simulation import http_client
 from service.simulation.http_client import (
     ConnectError,
     ConnectionLost,
@@ -385,3 +386,12 @@ def test_body_to_the_end_of_the_connection_after_an_interim_response() -> None:
 
     _run(go())
     assert len(connections) == 2
+
+
+def test_run_uses_uvloop_and_returns_the_result() -> None:
+    # uvloop comes with uvicorn[standard]: the crowds run on it, a lighter loop than asyncio's.
+    async def loop_module() -> str:
+        await asyncio.sleep(0)
+        return type(asyncio.get_running_loop()).__module__
+
+    assert http_client.run(loop_module()).startswith("uvloop")
