@@ -14,6 +14,9 @@
   uniquely named rows (``unique_slug`` helps) and count only those.
 * ``fresh_database_url`` (per test, parametrised like ``database_url``): an empty database of its
   own, for tests that migrate up and down or need exclusive tables.
+* ``@pytest.mark.only_database("postgres")`` (or ``"sqlite"``): a test of what one database
+  alone does; its half for the other database is deselected at collection rather than skipped,
+  so that the skips the suite reports are only the ones that mean something is missing.
 """
 
 from __future__ import annotations
@@ -78,6 +81,22 @@ def _create_database(kind: str, folder: Path) -> tuple[str, Callable[[], None]]:
             conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
     return _sqlalchemy_postgres_url(name), drop_postgres
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Deselect the other database's half of each ``only_database`` test."""
+    kept, deselected = [], []
+    for item in items:
+        marker = item.get_closest_marker("only_database")
+        callspec = getattr(item, "callspec", None)
+        kind = callspec.params.get("database_kind") if callspec is not None else None
+        if marker is not None and kind is not None and kind != marker.args[0]:
+            deselected.append(item)
+        else:
+            kept.append(item)
+    if deselected:
+        config.hook.pytest_deselected(items=deselected)
+        items[:] = kept
 
 
 @pytest.fixture(scope="session", params=DATABASE_KINDS)

@@ -17,12 +17,12 @@ from service.db.models.study import Participant
 from service.web.deps import engine_pool_options, is_saturation
 
 
+@pytest.mark.only_database("sqlite")
 def test_a_request_waiting_past_the_write_lock_gets_503_and_nothing_is_stored(
     client: Any, study_factory: Callable[..., str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    # The process-wide write lock exists on SQLite only.
     factory = client.app.state.sessionmaker
-    if factory.kw["bind"].dialect.name != "sqlite":
-        pytest.skip("the process-wide write lock exists on SQLite only")
     slug = study_factory(factory, "busy", datasets=(("A", 6, 3),))
     monkeypatch.setattr(engine_module, "WRITE_LOCK_WAIT_S", 0.2)
     holding, release = threading.Event(), threading.Event()

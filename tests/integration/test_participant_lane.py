@@ -697,16 +697,15 @@ def _set_status(app_state: Any, slug: str, status: str) -> None:
         db.execute(update(Study).where(Study.slug == slug).values(status=status))
 
 
+@pytest.mark.only_database("postgres")
 def test_a_sign_up_that_waited_for_the_lock_counts_what_the_holder_allocated(
-    lane: TestClient, slug: str, database_kind: str
+    lane: TestClient, slug: str
 ) -> None:
     """PostgreSQL: the lock and the facts are one round trip, and the facts must still be read
     after the lock is granted, with a snapshot that sees what the previous holder committed.
     Another transaction holds the study's row; once the lane's sign-up waits for it, that
     transaction raises a counter and commits. A single statement would have read the counts
     with its snapshot from before it waited; the lane's facts must include the raise."""
-    if database_kind != "postgres":
-        pytest.skip("SQLite's unit of work holds the database's write lock from its start")
     from service.db.repositories import lane as lane_repo
     from service.web.participant_lane import LaneDatabase
 
@@ -810,15 +809,14 @@ def test_sign_ups_allocated_together_are_allocated_as_one_at_a_time(
     assert sorted(counts) == [1, 1, 1, 2, 2, 2]
 
 
+@pytest.mark.only_database("postgres")
 def test_concurrent_sign_ups_of_a_process_share_units_of_work_on_postgres(
-    lane: TestClient, slug: str, database_kind: str
+    lane: TestClient, slug: str
 ) -> None:
     """PostgreSQL: sign-ups that arrive while the study's group is under way wait for the next
     group, so two waves of 12 take two units of work; every one is served, the counts end
     within one, and a sign-up cancelled while it waits does not stop the others (its own
     allocation is kept, and released as abandoned later, as a lost reply's would be)."""
-    if database_kind != "postgres":
-        pytest.skip("SQLite's sign-ups share its group commit instead")
     from service.studies import sessions
     from service.web.participant_lane import LaneDatabase
 

@@ -21,11 +21,10 @@ from service.simulation.local_server import LocalServer
 pytestmark = pytest.mark.slow
 
 
+@pytest.mark.only_database("postgres")  # several app processes on one database
 def test_a_killed_process_loses_no_acknowledged_answer(
-    database_kind: str, fresh_database_url: str, tmp_path: Path
+    fresh_database_url: str, tmp_path: Path
 ) -> None:
-    if database_kind != "postgres":
-        pytest.skip("several app processes on one database need PostgreSQL")
     env = {"DEMEANOR_EMBEDDED_WORKER": "false"}
     with LocalServer(fresh_database_url, tmp_path / "a", extra_env=env) as first, \
             LocalServer(fresh_database_url, tmp_path / "b", extra_env=env) as second:
