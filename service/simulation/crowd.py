@@ -21,6 +21,7 @@ counted by request kind and status.
 from __future__ import annotations
 
 import asyncio
+import functools
 import gc
 import gzip
 import hashlib
@@ -432,7 +433,14 @@ def _worker_client(config: CrowdConfig) -> _Client:
 
 def _clip_url(base: str, trial: dict[str, Any]) -> str:
     """The trial's clip as an absolute URL: what the report's ``dominance`` is keyed by."""
-    return urljoin(base + "/", str(trial["stimulus_url"]))
+    return _absolute_url(base, str(trial["stimulus_url"]))
+
+
+@functools.lru_cache(maxsize=8192)
+def _absolute_url(base: str, url: str) -> str:
+    # Cached: a study has a few hundred clips, and urljoin (about 10 us) three times per trial
+    # was a tenth of the crowd's CPU, which the servers it measures share.
+    return urljoin(base + "/", url)
 
 
 def _ssl_context() -> ssl.SSLContext:
