@@ -194,12 +194,14 @@ def gait_from_payload(
     return Gait(frames=frames, fps=fps_value, source="request", known_finite=True)
 
 
-def in_metres(frames: NDArray[np.float64], factor: float, *, units: Any, what: str) -> Any:
+def in_metres(
+    frames: NDArray[np.float64], factor: float, *, units: Any, what: str
+) -> NDArray[np.float64]:
     """``frames * factor``, or a GaitPayloadError naming the first finite value that the
     factor overflows (coordinates far too large for the units stated); values that were not
     finite before stay as they are, for the caller's own check to name."""
     with np.errstate(over="ignore"):  # reported below, not as a warning in the server log
-        scaled = frames * factor
+        scaled: NDArray[np.float64] = frames * factor
     overflowed = ~np.isfinite(scaled) & np.isfinite(frames)
     if overflowed.any():
         t, j, c = np.argwhere(overflowed)[0].tolist()

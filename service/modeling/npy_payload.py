@@ -3,8 +3,9 @@
 The body is one NumPy ``.npy`` file (format versions 1.0-3.0): a (T, 16, 3) array of float32 or
 float64 joint positions in the canonical joint order; the capture rate (and optionally the
 units) come as query parameters, ``?fps=30&units=cm``. The array is read in place
-(``np.frombuffer``, no copy for little-endian float64) and never unpickled: only the two float
-dtypes are accepted, whatever the header says.
+(``np.frombuffer``) and never unpickled: only the two float dtypes are accepted, whatever the
+header says. A native-endian C-order array is converted to float64 and checked for finiteness in
+one compiled pass (``frame_kernels.finite_float64``); any other goes through numpy.
 
 The header is checked strictly: the magic string, a known version, a header length inside the
 body, a Python dict literal with exactly the keys ``descr``, ``fortran_order`` and ``shape``

@@ -1,8 +1,9 @@
 """Compiled kernels of the 29 gait features (METHOD.md section 3), numba.
 
-* ``frame_values``: one pass over each frame computes what the vectorised numpy version needed
-  some fifty whole-array passes for: the heading-aligned bounding box, the four cross products
-  and five dot products of the angles and areas, the distances to the root, and the speed,
+* ``frame_values``: a few compiled loops over the consecutive frames of the (16, 3, N, T)
+  component layout (which the compiler vectorises) compute what the numpy version needed some
+  fifty whole-array passes for: the heading-aligned bounding box, the four cross products and
+  five dot products of the angles and areas, the distances to the root, and the speed,
   acceleration and jerk magnitudes.
 * ``gait_features``: every feature of a batch in two kernel calls (the heading and the frame
   values; then the means over frames and the foot strikes), with numpy's vectorised
@@ -747,17 +748,17 @@ def _frame_stage_py(
     components: NDArray[np.float64],
 ) -> None:
     """The heading (fx, fz: (N, T)) and ``_frame_values`` of ``frames`` (N, T, 16, 3), run on
-    its (16, 3, N, T) view; and the numerators of the five angles lined up against their
-    denominators (``values`` rows cos_neck..back_vertical) in ``sines`` (5, N, T), so that one
-    ``arctan2`` call gives every angle: |u x w| for the shoulder triangle's three corners,
-    |head x back| and |back_xz|."""
+    its copy in the (16, 3, N, T) layout (``components``, the caller's workspace); and the
+    numerators of the five angles lined up against their denominators (``values`` rows
+    cos_neck..back_vertical) in ``sines`` (5, N, T), so that one ``arctan2`` call gives every
+    angle: |u x w| for the shoulder triangle's three corners, |head x back| and |back_xz|."""
     n_gaits, n_frames = frames.shape[:2]
     for n in range(n_gaits):
         _jit_heading(frames, n, fx, fz)
     # The (16, 3, N, T) copy costs less than the frame values gain from its consecutive frames.
     for n in range(n_gaits):
         for t in range(n_frames):
-            for j in range(16):
+            for j in range(frames.shape[2]):
                 for c in range(3):
                     components[j, c, n, t] = frames[n, t, j, c]
     _jit_frame_values(components, fx, fz, values, speed, accel, jerk)
