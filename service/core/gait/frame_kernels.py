@@ -292,8 +292,7 @@ def _pairwise_sum_py(a: NDArray[np.float64], start: int, n: int) -> float:
     take (``_pairwise_stack``)."""
     if n <= 128:
         return _jit_block_sum(a, start, n)
-    half = n // 2
-    half -= half % 8
+    half = _jit_left_half(n)
     return _jit_pairwise_halves(a, start, half) + _jit_pairwise_halves(a, start + half, n - half)
 
 
@@ -301,9 +300,14 @@ def _pairwise_halves_py(a: NDArray[np.float64], start: int, n: int) -> float:
     """The second level of ``_pairwise_sum``'s recursion; deeper levels run on a stack."""
     if n <= 128:
         return _jit_block_sum(a, start, n)
-    half = n // 2
-    half -= half % 8
+    half = _jit_left_half(n)
     return _jit_pairwise_stack(a, start, half) + _jit_pairwise_stack(a, start + half, n - half)
+
+
+def _left_half_py(n: int) -> int:
+    """Where numpy's pairwise sum splits a row of n > 128 values: half, down to a multiple of 8."""
+    half = n // 2
+    return half - half % 8
 
 
 def _pairwise_stack_py(a: NDArray[np.float64], start: int, n: int) -> float:
@@ -325,8 +329,7 @@ def _pairwise_stack_py(a: NDArray[np.float64], start: int, n: int) -> float:
             returned = _jit_block_sum(a, starts[k], size)
             top -= 1
             continue
-        half = size // 2
-        half -= half % 8
+        half = _jit_left_half(size)
         if stages[k] == 0:  # sum the left half first
             stages[k] = 1
             starts[top], sizes[top], stages[top] = starts[k], half, 0
@@ -842,6 +845,7 @@ _RIGHT_HIP: Final = _J["right_hip"]
 # Compiled versions, bound by ``_kernels()``; the kernels above call these names.
 _jit_to_float64: Any = None
 _jit_block_sum: Any = None
+_jit_left_half: Any = None
 _jit_pairwise_stack: Any = None
 _jit_pairwise_halves: Any = None
 _jit_pairwise_sum: Any = None
@@ -864,8 +868,8 @@ _build_lock = threading.Lock()
 
 def _kernels() -> None:
     """Compile (or load from numba's cache) every kernel of this module, callees first."""
-    global _jit_to_float64, _jit_block_sum, _jit_pairwise_stack, _jit_pairwise_halves
-    global _jit_pairwise_sum, _jit_row_mean, _jit_nan_min, _jit_nan_max
+    global _jit_to_float64, _jit_block_sum, _jit_left_half, _jit_pairwise_stack
+    global _jit_pairwise_halves, _jit_pairwise_sum, _jit_row_mean, _jit_nan_min, _jit_nan_max
     global _jit_sliding_min, _jit_sliding_min_nan, _jit_leg_length, _jit_heading
     global _jit_frame_values, _jit_foot_strikes
     global _jit_gait_cycle_fallback, _jit_gait_cycle, _jit_stride_and_cycle
@@ -888,6 +892,7 @@ def _kernels() -> None:
 
         _jit_to_float64 = jit(_to_float64_py)
         _jit_block_sum = jit(_block_sum_py)
+        _jit_left_half = jit(_left_half_py, inline="always")
         _jit_pairwise_stack = jit(_pairwise_stack_py)
         _jit_pairwise_halves = jit(_pairwise_halves_py)
         _jit_pairwise_sum = jit(_pairwise_sum_py)
