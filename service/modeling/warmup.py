@@ -16,6 +16,7 @@ Idempotent and thread-safe: the work is done once per process.
 
 from __future__ import annotations
 
+import io
 import logging
 import threading
 
@@ -85,8 +86,6 @@ def _warm_joint_scanner(walk: np.ndarray) -> None:
 
 
 def _warm_npy_reader(walk: np.ndarray) -> None:
-    import io
-
     from service.modeling.npy_payload import gait_from_npy
 
     # Both dtypes a .npy body may carry: each is its own specialisation of the conversion.

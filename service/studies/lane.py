@@ -35,7 +35,7 @@ from service.core.study.design import Item, items_from_json, validate_ratings
 from service.db.models.study import RUNNING_STATUSES, ParticipantStatus, StudyStatus
 from service.db.repositories import lane as lane_repo
 from service.db.repositories.assignment import dataset_states_from, seeded_rng
-from service.errors import DemeanorError
+from service.errors import Unprocessable
 from service.studies import sessions
 from service.studies.tokens import hash_token, new_token
 
@@ -68,8 +68,8 @@ def try_sign_ups(
             continue
         try:
             candidates.append((index, sign_up, sessions.check_sign_up(sign_up)))
-        except DemeanorError:
-            continue  # Unprocessable: the reference answers it
+        except Unprocessable:
+            continue  # the reference answers it
     if not candidates:
         return views
     study = lane_repo.study_for_sign_up(connection, slug)
@@ -89,8 +89,8 @@ def try_sign_ups(
     taken = set(facts.existing_workers)  # a resume: the reference resumes it
     rng = seeded_rng(None)
     newcomers: list[lane_repo.Newcomer] = []
-    # Per newcomer: its sign-up's index, its token and its dataset.
-    planned: list[tuple[int, str, int]] = []
+    # Per newcomer: its sign-up's index and its token.
+    planned: list[tuple[int, str]] = []
     for index, sign_up, worker_id in candidates:
         if (sign_up.platform, worker_id) in taken:
             continue
@@ -108,12 +108,10 @@ def try_sign_ups(
             hash_token(token), sessions.planned_trials(allocation, checks),
             list(allocation.stimulus_ids),
         ))
-        planned.append((index, token, allocation.dataset_id))
+        planned.append((index, token))
     written = lane_repo.add_participants(connection, newcomers, now)
     names = {id_: name for id_, name, _ in facts.datasets}
-    for (index, token, dataset_id), newcomer, trial_ids in zip(
-        planned, newcomers, written, strict=True
-    ):
+    for (index, token), newcomer, trial_ids in zip(planned, newcomers, written, strict=True):
         new_trials = [
             sessions.NewTrial(trial_id, position, row["kind"], row["stimulus_id"],
                               row.get("attention_instruction"))
@@ -121,7 +119,8 @@ def try_sign_ups(
                 zip(trial_ids, newcomer.trials, strict=True)
             )
         ]
-        views[index] = sessions.new_session_view(study, names[dataset_id], new_trials, token=token)
+        dataset_name = names[newcomer.participant["dataset_id"]]
+        views[index] = sessions.new_session_view(study, dataset_name, new_trials, token=token)
     return views
 
 
