@@ -5,9 +5,11 @@
   fifty whole-array passes for: the heading-aligned bounding box, the four cross products and
   five dot products of the angles and areas, the distances to the root, and the speed,
   acceleration and jerk magnitudes.
-* ``gait_features``: every feature of a batch in two kernel calls (the heading and the frame
-  values; then the means over frames and the foot strikes), with numpy's vectorised
-  ``arctan2`` between them.
+* ``gait_features``: every feature of a batch in two kernel calls (the heading, the frame
+  values and the five angles per frame; then the means over frames and the foot strikes).
+* ``arctan2``: the angles' arctangent, a branch-free rational approximation (Cephes' ``atan``)
+  that the compiler vectorises: numpy's ``arctan2`` is libm's, one value at a time, on a CPU
+  without AVX-512, and cost as much as either kernel.
 * ``stride_and_cycle``: the foot strikes and the stride/cycle rules of
   ``footstrikes.stride_and_cycle_batch`` alone (their thresholds arrive as a parameter vector,
   ``RULE_SLOTS``, so that they stay defined and documented in ``footstrikes``).
@@ -16,11 +18,15 @@ Every value is computed with exactly the floating-point operations, in exactly t
 numpy expressions they restate (no fused multiply-add, no reassociation: numba compiles without
 fast-math; means are numpy's pairwise sums, ``_pairwise_sum``), so the features are the same
 bit for bit as the numpy version's (tests: ``test_frame_kernels``, ``test_footstrikes_compiled``
-and the reference tests of the features).
+and the reference tests of the features). The exception is the five angles: each frame's
+arctangent is within 2 units in the last place of numpy's (``arctan2``), so the angle features
+agree with numpy's to about 1e-15 relative; the same frames still give the same features, bit
+for bit, on every call and in every batch.
 
 numba is imported on first use, so importing the gait package stays fast for commands that never
 compute a feature; ``service.modeling.warmup`` loads the kernels before a server needs them.
 """
+
 from __future__ import annotations
 
 import math
@@ -38,6 +44,7 @@ __all__ = [
     "N_VALUE_ROWS",
     "RULE_SLOTS",
     "VALUE_ROWS",
+    "arctan2",
     "finite_float64",
     "frame_values",
     "gait_features",
@@ -747,14 +754,14 @@ def _frame_stage_py(
     speed: NDArray[np.float64],
     accel: NDArray[np.float64],
     jerk: NDArray[np.float64],
-    sines: NDArray[np.float64],
+    angles: NDArray[np.float64],
     components: NDArray[np.float64],
 ) -> None:
     """The heading (fx, fz: (N, T)) and ``_frame_values`` of ``frames`` (N, T, 16, 3), run on
-    its copy in the (16, 3, N, T) layout (``components``, the caller's workspace); and the
-    numerators of the five angles lined up against their denominators (``values`` rows
-    cos_neck..back_vertical) in ``sines`` (5, N, T), so that one ``arctan2`` call gives every
-    angle: |u x w| for the shoulder triangle's three corners, |head x back| and |back_xz|."""
+    its copy in the (16, 3, N, T) layout (``components``, the caller's workspace); and the five
+    angles per frame in ``angles`` (5, N, T), in radians: atan2 of |u x w| over each of the
+    shoulder triangle's three dot products, of |head x back| over -(head . back), and of
+    |back_xz| over back_y (``values`` rows sin_* and cos_neck..back_vertical)."""
     n_gaits, n_frames = frames.shape[:2]
     for n in range(n_gaits):
         _jit_heading(frames, n, fx, fz)
@@ -766,13 +773,65 @@ def _frame_stage_py(
                     components[j, c, n, t] = frames[n, t, j, c]
     _jit_frame_values(components, fx, fz, values, speed, accel, jerk)
     for n in range(n_gaits):
+        for k in range(3):
+            for t in range(n_frames):
+                angles[k, n, t] = _jit_atan2(values[1, n, t], values[6 + k, n, t])
         for t in range(n_frames):
-            shoulders = values[1, n, t]
-            sines[0, n, t] = shoulders
-            sines[1, n, t] = shoulders
-            sines[2, n, t] = shoulders
-            sines[3, n, t] = values[4, n, t]
-            sines[4, n, t] = values[5, n, t]
+            angles[3, n, t] = _jit_atan2(values[4, n, t], values[9, n, t])
+        for t in range(n_frames):
+            angles[4, n, t] = _jit_atan2(values[5, n, t], values[10, n, t])
+
+
+# Cephes' atan (double precision, peak relative error 2.2e-16 on [-10, 10]): atan(u) =
+# u + u * z * P(z) / Q(z), z = u**2, on |u| <= 0.66 after reduction by tan(3 pi / 8) and 0.66.
+_ATAN_P: Final = (
+    -8.750608600031904122785e-1,
+    -1.615753718733365076637e1,
+    -7.500855792314704667340e1,
+    -1.228866684490136173410e2,
+    -6.485021904942025371773e1,
+)
+_ATAN_Q: Final = (
+    2.485846490142306297962e1,
+    1.650270098316988542046e2,
+    4.328810604912902668951e2,
+    4.853903996359136964868e2,
+    1.945506571482613964425e2,
+)
+_TAN_3PI_8: Final = 2.41421356237309504880
+_PI: Final = 3.14159265358979323846
+_PI_2: Final = 1.57079632679489661923
+_PI_4: Final = 0.78539816339744830962
+# pi/2 minus its nearest double: added back after the reduction, as Cephes does.
+_PI_2_LOW_BITS: Final = 6.123233995736765886130e-17
+
+
+def _atan2_py(y: float, x: float) -> float:
+    """atan2(y, x) for finite y and x, within 2 units in the last place of numpy's (C99's
+    signed zeros included: atan2(0, -0) = pi). Every branch is a select, so that a loop of
+    calls vectorises. An infinite argument gives NaN, which the features' check reports."""
+    p0, p1, p2, p3, p4 = _ATAN_P
+    q0, q1, q2, q3, q4 = _ATAN_Q
+    ax = abs(x)
+    ay = abs(y)
+    t = 0.0 if ay == 0.0 else ay / ax  # in [0, inf]; |y| = 0 gives 0 whatever x is
+    high = t > _TAN_3PI_8
+    middle = t > 0.66
+    u = -1.0 / t if high else ((t - 1.0) / (t + 1.0) if middle else t)
+    base = _PI_2 if high else (_PI_4 if middle else 0.0)
+    low_bits = _PI_2_LOW_BITS if high else (0.5 * _PI_2_LOW_BITS if middle else 0.0)
+    z = u * u
+    p = (((p0 * z + p1) * z + p2) * z + p3) * z + p4
+    q = ((((z + q0) * z + q1) * z + q2) * z + q3) * z + q4
+    angle = base + ((u * (z * p / q) + u) + low_bits)  # atan(|y| / |x|) in [0, pi/2]
+    angle = _PI - angle if math.copysign(1.0, x) < 0.0 else angle
+    return math.copysign(angle, y)
+
+
+def _arctan2_py(y: NDArray[np.float64], x: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """``_atan2`` of each pair of the 1-D arrays ``y`` and ``x`` into ``out``."""
+    for i in range(out.shape[0]):
+        out[i] = _jit_atan2(y[i], x[i])
 
 
 def _feature_stage_py(
@@ -857,6 +916,8 @@ _jit_sliding_min_nan: Any = None
 _jit_leg_length: Any = None
 _jit_heading: Any = None
 _jit_frame_values: Any = None
+_jit_atan2: Any = None
+_jit_arctan2: Any = None
 _jit_foot_strikes: Any = None
 _jit_gait_cycle_fallback: Any = None
 _jit_gait_cycle: Any = None
@@ -871,7 +932,7 @@ def _kernels() -> None:
     global _jit_to_float64, _jit_block_sum, _jit_left_half, _jit_pairwise_stack
     global _jit_pairwise_halves, _jit_pairwise_sum, _jit_row_mean, _jit_nan_min, _jit_nan_max
     global _jit_sliding_min, _jit_sliding_min_nan, _jit_leg_length, _jit_heading
-    global _jit_frame_values, _jit_foot_strikes
+    global _jit_frame_values, _jit_atan2, _jit_arctan2, _jit_foot_strikes
     global _jit_gait_cycle_fallback, _jit_gait_cycle, _jit_stride_and_cycle
     global _jit_frame_stage, _jit_feature_stage
     if _jit_feature_stage is not None:
@@ -905,6 +966,9 @@ def _kernels() -> None:
         _jit_leg_length = jit(_leg_length_py)
         _jit_heading = jit(_heading_py)
         _jit_frame_values = jit(_frame_values_py)
+        # Inlined into the frame stage's loops, which then vectorise.
+        _jit_atan2 = jit(_atan2_py, inline="always")
+        _jit_arctan2 = jit(_arctan2_py)
         _jit_foot_strikes = jit(_foot_strikes_py)
         _jit_gait_cycle_fallback = jit(_gait_cycle_fallback_py)
         _jit_gait_cycle = jit(_gait_cycle_py)
@@ -916,9 +980,7 @@ def _kernels() -> None:
 
 def frame_values(
     q: NDArray[np.float64], fx: NDArray[np.float64], fz: NDArray[np.float64]
-) -> tuple[
-    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
-]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Per-frame values of a batch of gaits in the (16, 3, N, T) component layout.
 
     Parameters
@@ -953,6 +1015,19 @@ def frame_values(
         jerk,
     )
     return values, speed, accel, jerk
+
+
+def arctan2(y: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The kernels' arctangent of y / x, elementwise (same-shape finite float64 arrays), in
+    radians: what the five angle features are computed with, for tests and comparisons."""
+    _kernels()
+    y = np.ascontiguousarray(y, dtype=np.float64)
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if y.shape != x.shape:
+        raise ValueError(f"y has the shape {y.shape} and x {x.shape}; expected the same shape")
+    out = np.empty(y.shape)
+    _jit_arctan2(y.reshape(-1), x.reshape(-1), out.reshape(-1))
+    return out
 
 
 def finite_float64(source: NDArray[Any]) -> NDArray[np.float64] | None:
@@ -992,10 +1067,6 @@ class _Workspace:
         self.method = np.empty(n_gaits, dtype=np.int64)
         self.speed_inputs = np.zeros((2, n_gaits))
         self.fps_powers = np.empty(3)
-        self.sines = np.empty((5, n_gaits, n_frames))
-        # The denominators of the five angles: u . w, -(w . e), u . e, -(head . back), back_y.
-        rows = VALUE_ROWS
-        self.cosines = self.values[rows["cos_neck"] : rows["back_vertical"] + 1]
 
 
 # This thread's workspace per (n_gaits, n_frames), made on first use.
@@ -1014,9 +1085,8 @@ def gait_features(
     when some gait's rule is "speed", the (2, N) inputs of Alexander's relation for them
     (whose features 28-29 the caller still has to fill in), else None.
 
-    Two kernels, and one numpy ``arctan2`` between them: numpy's vectorised arctangent is
-    several times faster than libm's ``atan2`` one value at a time (and the angles stay
-    numpy's). ``params`` must be read-only (``footstrikes.rule_parameters`` is).
+    Two kernel calls: the frame stage (heading, per-frame values, angles) and the feature
+    stage. ``params`` must be read-only (``footstrikes.rule_parameters`` is).
     """
     _kernels()
     frames = _read_only(frames)
@@ -1024,9 +1094,8 @@ def gait_features(
     space = _workspaces.get((n_gaits, n_frames))
     _jit_frame_stage(
         frames, space.fx, space.fz, space.values, space.speed, space.accel, space.jerk,
-        space.sines, space.components,
+        space.angles, space.components,
     )  # fmt: skip
-    np.arctan2(space.sines, space.cosines, out=space.angles)
     out = np.empty((n_gaits, 29))
     space.fps_powers[:] = (fps**1, fps**2, fps**3)
     n_speed_rule = _jit_feature_stage(

@@ -1,7 +1,8 @@
 """The compiled per-frame pass equals the numpy expressions it restates, bit for bit.
 
 ``frame_kernels`` promises numpy's operation order and no fused multiply-add, so each row must be
-*identical* (assert_array_equal, not allclose) to the plain whole-array numpy formula.
+*identical* (assert_array_equal, not allclose) to the plain whole-array numpy formula. The one
+exception is the angles' arctangent, which must stay within 2 units in the last place of numpy's.
 """
 
 from __future__ import annotations
@@ -10,10 +11,12 @@ import numpy as np
 import pytest
 
 from service.core.gait import JOINT_INDEX, Gait, GaitValidationError
+from service.core.gait.features import features_from_frames
 from service.core.gait.footstrikes import heading_xz
 from service.core.gait.frame_kernels import (
     N_VALUE_ROWS,
     VALUE_ROWS,
+    arctan2,
     finite_float64,
     frame_values,
 )
@@ -121,3 +124,61 @@ def test_known_finite_skips_only_the_finiteness_check() -> None:
         Gait(frames=np.zeros((3, 15, 3)), fps=30.0, known_finite=True)
     with pytest.raises(GaitValidationError, match="fps"):
         Gait(frames=np.zeros((3, 16, 3)), fps=0.0, known_finite=True)
+
+
+def ulps_from_numpy(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    expected = np.arctan2(y, x)
+    return np.abs(arctan2(y, x) - expected) / np.spacing(np.abs(expected))
+
+
+def test_arctan2_is_within_two_ulps_of_numpys_over_every_magnitude() -> None:
+    rng = np.random.default_rng(11)
+    size = 200_000
+    y = rng.normal(size=size) * 10.0 ** rng.uniform(-150, 150, size)
+    x = rng.normal(size=size) * 10.0 ** rng.uniform(-150, 150, size)
+    assert ulps_from_numpy(y, x).max() <= 2.0
+    # Ratios around both reduction points (0.66 and tan(3 pi / 8)), in all four quadrants.
+    ratios = np.concatenate(
+        [np.linspace(0.5, 2.7, 50_001), np.nextafter(0.66, [0.0, 1.0]), [2.41421356237309504880]]
+    )
+    for sign_y in (1.0, -1.0):
+        for sign_x in (1.0, -1.0):
+            assert ulps_from_numpy(sign_y * ratios, sign_x * np.ones_like(ratios)).max() <= 2.0
+            assert ulps_from_numpy(sign_y * np.ones_like(ratios), sign_x * ratios).max() <= 2.0
+
+
+def test_arctan2_keeps_c99s_special_values() -> None:
+    zero = [0.0, -0.0]
+    cases = [(a, b) for a in zero for b in zero]  # atan2(+-0, -0) = +-pi, atan2(+-0, +0) = +-0
+    cases += [(1.0, 0.0), (1.0, -0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (-0.0, -1.0)]
+    cases += [(1e-300, 1e300), (1e300, 1e-300), (3.0, -1e-300), (-5e-324, 1.0)]
+    y, x = (np.array(column) for column in zip(*cases, strict=True))
+    got = arctan2(y, x)
+    np.testing.assert_array_equal(got, np.arctan2(y, x))
+    np.testing.assert_array_equal(np.signbit(got), np.signbit(np.arctan2(y, x)))
+
+
+def test_arctan2_checks_its_shapes() -> None:
+    with pytest.raises(ValueError, match="same shape"):
+        arctan2(np.zeros(3), np.zeros(4))
+
+
+def test_angle_features_are_numpys_arctangent_averaged() -> None:
+    # The five angle features (columns 1-5) from numpy's arctan2 of the kernels' own per-frame
+    # numerators and denominators: the same to within a few units in the last place.
+    rng = np.random.default_rng(5)
+    frames = rng.normal(size=(2, 120, 16, 3))
+    q = np.ascontiguousarray(np.moveaxis(frames, (0, 1), (2, 3)))
+    values = frame_values(q, *heading_xz(q))[0]
+    r = VALUE_ROWS
+    sine = values[r["sin_shoulders"]]
+    pairs = [
+        (sine, values[r["cos_neck"]]),
+        (sine, values[r["cos_rshoulder"]]),
+        (sine, values[r["cos_lshoulder"]]),
+        (values[r["back_horizontal"]], values[r["back_vertical"]]),
+        (values[r["sin_head_back"]], values[r["cos_head_back"]]),
+    ]
+    expected = np.stack([np.degrees(np.arctan2(a, b)).mean(axis=1) for a, b in pairs], axis=1)
+    got = features_from_frames(frames, 30.0)[:, 1:6]
+    np.testing.assert_allclose(got, expected, rtol=1e-14, atol=0)
