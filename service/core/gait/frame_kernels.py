@@ -138,15 +138,20 @@ def _frame_values_py(
             x = q[j, 0, n]
             y = q[j, 1, n]
             z = q[j, 2, n]
+            # Python's max(a, b) and min(a, b) written as selects, which vectorise.
             for t in range(n_frames):
                 along = x[t] * f_x[t] + z[t] * f_z[t]
                 side = z[t] * f_x[t] - x[t] * f_z[t]
-                box[0, t] = max(box[0, t], along)
-                box[1, t] = min(box[1, t], along)
-                box[2, t] = max(box[2, t], side)
-                box[3, t] = min(box[3, t], side)
-                box[4, t] = max(box[4, t], y[t])
-                box[5, t] = min(box[5, t], y[t])
+                up = y[t]
+                high, low = box[0, t], box[1, t]
+                box[0, t] = along if along > high else high
+                box[1, t] = along if along < low else low
+                high, low = box[2, t], box[3, t]
+                box[2, t] = side if side > high else high
+                box[3, t] = side if side < low else low
+                high, low = box[4, t], box[5, t]
+                box[4, t] = up if up > high else high
+                box[5, t] = up if up < low else low
         volume = values[0, n]
         for t in range(n_frames):
             volume[t] = ((box[0, t] - box[1, t]) * (box[4, t] - box[5, t])) * (
@@ -358,13 +363,14 @@ def _row_mean_py(a: NDArray[np.float64]) -> float:
 
 
 def _nan_min_py(a: float, b: float) -> float:
-    """``np.minimum(a, b)``: NaN when either is NaN."""
-    return a if (a <= b or a != a) else b
+    """``np.minimum(a, b)``: NaN when either is NaN. (``|``, not ``or``: no branch, so that a
+    loop of these vectorises.)"""
+    return a if ((a <= b) | (a != a)) else b
 
 
 def _nan_max_py(a: float, b: float) -> float:
-    """``np.maximum(a, b)``: NaN when either is NaN."""
-    return a if (a >= b or a != a) else b
+    """``np.maximum(a, b)``: NaN when either is NaN (written as ``_nan_min``)."""
+    return a if ((a >= b) | (a != a)) else b
 
 
 def _sliding_min_py(a: NDArray[np.float64], half: int, out: NDArray[np.float64]) -> None:
@@ -389,12 +395,15 @@ def _sliding_min_py(a: NDArray[np.float64], half: int, out: NDArray[np.float64])
     level[half : half + n] = a
     span = 1
     while 2 * span <= width:
+        # min(a, b) written as a select (b if b < a else a, as Python's min), which vectorises.
         for i in range(level.size - span):
-            level[i] = min(level[i], level[i + span])
+            here, there = level[i], level[i + span]
+            level[i] = there if there < here else here
         span *= 2
     second = width - span
     for t in range(n):
-        out[t] = min(level[t], level[t + second])
+        here, there = level[t], level[t + second]
+        out[t] = there if there < here else here
 
 
 def _sliding_min_nan_py(a: NDArray[np.float64], half: int, out: NDArray[np.float64]) -> None:
