@@ -429,6 +429,46 @@ def _sliding_min_nan_py(a: NDArray[np.float64], half: int, out: NDArray[np.float
         out[t] = _jit_nan_min(from_right[t], from_left[t + width - 1])
 
 
+# Up to this many values above the rank, ``_order_statistic`` keeps them in a sorted buffer.
+_MAX_TOP_BUFFER: Final = 32
+
+
+def _order_statistic_py(a: NDArray[np.float64], rank: int) -> float:
+    """``np.partition(a, rank)[rank]``: the value at index ``rank`` of ``a`` sorted (NaN last).
+
+    The foot strikes ask for the 95th percentile's rank, so only the m = size - rank largest
+    values matter: for m up to ``_MAX_TOP_BUFFER`` they are kept in a small ascending buffer
+    (a value no larger than its smallest is skipped after one comparison), whose smallest is the
+    answer. Order statistics are values of ``a`` itself, so this is numpy's answer exactly (of
+    tied zeros, either sign may come back, as from numpy's own selection). A row with NaN, or a
+    larger m, goes to ``np.partition``."""
+    n = a.size
+    m = n - rank
+    has_nan = False
+    for t in range(n):
+        has_nan |= a[t] != a[t]
+    if has_nan or m > _MAX_TOP_BUFFER or m < 1:
+        return np.partition(a, rank)[rank]
+    top = np.empty(m)
+    for i in range(m):  # insertion sort of the first m values
+        value = a[i]
+        j = i
+        while j > 0 and top[j - 1] > value:
+            top[j] = top[j - 1]
+            j -= 1
+        top[j] = value
+    for i in range(m, n):
+        value = a[i]
+        if value <= top[0]:
+            continue
+        j = 0  # top[0] drops out; value goes in at its place
+        while j + 1 < m and top[j + 1] < value:
+            top[j] = top[j + 1]
+            j += 1
+        top[j] = value
+    return top[0]
+
+
 def _leg_length_py(frames: NDArray[np.float64], n: int, step: int) -> float:
     """``footstrikes._leg_length`` of gait n: the mean hip-to-foot distance of both legs over
     every step-th frame."""
@@ -537,8 +577,7 @@ def _foot_strikes_py(
     lift = np.empty(n_frames)
     for t in range(n_frames):
         lift[t] = height[t] - ground[t]
-    rank = int(params[_P_RANK])
-    span = np.partition(lift, rank)[rank]
+    span = _jit_order_statistic(lift, int(params[_P_RANK]))
     span = _jit_nan_max(span, params[_P_MIN_LIFT] * leg_length)
     near_limit = params[_P_GROUND_BAND] * span
     lift_limit = params[_P_LIFT_BAND] * span
@@ -923,6 +962,7 @@ _jit_nan_max: Any = None
 _jit_sliding_min: Any = None
 _jit_sliding_min_nan: Any = None
 _jit_leg_length: Any = None
+_jit_order_statistic: Any = None
 _jit_heading: Any = None
 _jit_frame_values: Any = None
 _jit_atan2: Any = None
@@ -941,6 +981,7 @@ def _kernels() -> None:
     global _jit_to_float64, _jit_block_sum, _jit_left_half, _jit_pairwise_stack
     global _jit_pairwise_halves, _jit_pairwise_sum, _jit_row_mean, _jit_nan_min, _jit_nan_max
     global _jit_sliding_min, _jit_sliding_min_nan, _jit_leg_length, _jit_heading
+    global _jit_order_statistic
     global _jit_frame_values, _jit_atan2, _jit_arctan2, _jit_foot_strikes
     global _jit_gait_cycle_fallback, _jit_gait_cycle, _jit_stride_and_cycle
     global _jit_frame_stage, _jit_feature_stage
@@ -973,6 +1014,7 @@ def _kernels() -> None:
         _jit_sliding_min_nan = jit(_sliding_min_nan_py)
         _jit_sliding_min = jit(_sliding_min_py)
         _jit_leg_length = jit(_leg_length_py)
+        _jit_order_statistic = jit(_order_statistic_py)
         _jit_heading = jit(_heading_py)
         _jit_frame_values = jit(_frame_values_py)
         # Inlined into the frame stage's loops, which then vectorise.

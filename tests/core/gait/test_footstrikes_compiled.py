@@ -175,6 +175,32 @@ def test_sliding_min_equals_numpys(values: list[float], half: int) -> None:
     np.testing.assert_array_equal(out, fs.sliding_min(a, half))
 
 
+@settings(max_examples=300, deadline=None)
+@given(
+    # Few distinct values (ties), repeated runs and sorted rows included.
+    st.lists(st.sampled_from([-2.0, -0.0, 0.0, 0.5, 1.0, 3.0]) | st.floats(-1e6, 1e6),
+             min_size=1, max_size=400),
+    st.floats(0.0, 1.0),
+    st.sampled_from(["as is", "ascending", "descending"]),
+    st.booleans(),
+)
+def test_order_statistic_equals_numpys_partition(
+    values: list[float], where: float, order: str, with_nan: bool
+) -> None:
+    fk._kernels()
+    a = np.array(values)
+    if order != "as is":
+        a = np.sort(a)[:: 1 if order == "ascending" else -1].copy()
+    if with_nan:
+        a[len(a) // 2] = np.nan
+    # Ranks near the top (the sorted buffer) and anywhere else (np.partition).
+    top_ranks = {a.size - 1, max(a.size - 1 - int(where * 31), 0)}  # 1 to 32 values above
+    for rank in {round(where * (a.size - 1)), max(a.size - 33, 0), *top_ranks}:
+        expected = np.partition(a, rank)[rank]
+        got = fk._jit_order_statistic(a, rank)
+        assert got == expected or (np.isnan(got) and np.isnan(expected)), (rank, a)
+
+
 @pytest.mark.parametrize("n", [1, 7, 8, 9, 127, 128, 129, 255, 256, 300, 1000, 4099, 72_000])
 def test_pairwise_sum_equals_numpys_add_reduce(n: int) -> None:
     fk._kernels()
