@@ -26,7 +26,6 @@ for bit, on every call and in every batch.
 numba is imported on first use, so importing the gait package stays fast for commands that never
 compute a feature; ``service.modeling.warmup`` loads the kernels before a server needs them.
 """
-
 from __future__ import annotations
 
 import math
@@ -138,7 +137,8 @@ def _frame_values_py(
             x = q[j, 0, n]
             y = q[j, 1, n]
             z = q[j, 2, n]
-            # Python's max(a, b) and min(a, b) written as selects, which vectorise.
+            # Python's max(a, b) and min(a, b) written as selects: numba's builtins compile
+            # to compares and branches, these to branch-free maxsd/minsd.
             for t in range(n_frames):
                 along = x[t] * f_x[t] + z[t] * f_z[t]
                 side = z[t] * f_x[t] - x[t] * f_z[t]
@@ -855,14 +855,15 @@ _PI_2_LOW_BITS: Final = 6.123233995736765886130e-17
 
 
 def _atan2_py(y: float, x: float) -> float:
-    """atan2(y, x) for finite y and x, within 2 units in the last place of numpy's (C99's
-    signed zeros included: atan2(0, -0) = pi). Every branch is a select, so that a loop of
-    calls vectorises. An infinite argument gives NaN, which the features' check reports."""
+    """atan2(y, x) within 2 units in the last place of numpy's, with C99's special values
+    (signed zeros: atan2(0, -0) = pi; infinities: atan2(inf, -inf) = 3 pi / 4; NaN in, NaN
+    out). Every branch is a select, so that a loop of calls vectorises."""
     p0, p1, p2, p3, p4 = _ATAN_P
     q0, q1, q2, q3, q4 = _ATAN_Q
     ax = abs(x)
     ay = abs(y)
-    t = 0.0 if ay == 0.0 else ay / ax  # in [0, inf]; |y| = 0 gives 0 whatever x is
+    # t = |y| / |x| in [0, inf], also where that division is 0/0 or inf/inf, as C99 defines it.
+    t = (0.0 if ax == ax else ax) if ay == 0.0 else (1.0 if ay == ax else ay / ax)
     high = t > _TAN_3PI_8
     middle = t > 0.66
     u = -1.0 / t if high else ((t - 1.0) / (t + 1.0) if middle else t)
@@ -1031,7 +1032,9 @@ def _kernels() -> None:
 
 def frame_values(
     q: NDArray[np.float64], fx: NDArray[np.float64], fz: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+) -> tuple[
+    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
+]:
     """Per-frame values of a batch of gaits in the (16, 3, N, T) component layout.
 
     Parameters

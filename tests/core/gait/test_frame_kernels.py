@@ -148,14 +148,15 @@ def test_arctan2_is_within_two_ulps_of_numpys_over_every_magnitude() -> None:
 
 
 def test_arctan2_keeps_c99s_special_values() -> None:
-    zero = [0.0, -0.0]
-    cases = [(a, b) for a in zero for b in zero]  # atan2(+-0, -0) = +-pi, atan2(+-0, +0) = +-0
-    cases += [(1.0, 0.0), (1.0, -0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0), (-0.0, -1.0)]
-    cases += [(1e-300, 1e300), (1e300, 1e-300), (3.0, -1e-300), (-5e-324, 1.0)]
+    special = [0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan]
+    # Every pair: signed zeros (atan2(+-0, -0) = +-pi), infinities, NaN.
+    cases = [(a, b) for a in special for b in special]
+    cases += [(1e-300, 1e300), (1e300, 1e-300), (3.0, -1e-300), (-5e-324, 1.0), (2.0, 2.0)]
     y, x = (np.array(column) for column in zip(*cases, strict=True))
     got = arctan2(y, x)
     np.testing.assert_array_equal(got, np.arctan2(y, x))
-    np.testing.assert_array_equal(np.signbit(got), np.signbit(np.arctan2(y, x)))
+    numbers = ~np.isnan(got)  # a NaN's sign means nothing
+    np.testing.assert_array_equal(np.signbit(got[numbers]), np.signbit(np.arctan2(y, x)[numbers]))
 
 
 def test_arctan2_checks_its_shapes() -> None:
