@@ -21,7 +21,8 @@ float32 by default, ``--npy-dtype float64`` for the full doubles; ``fps`` in the
 Closed loop: ``--clients`` threads, each with its own keep-alive connection, send requests back
 to back until ``--requests`` have been answered; the four (body, endpoint) pairs alternate in
 ``--rounds`` rounds after a warm-up, with the same client code, and the figures are per pair
-over all rounds.
+over all rounds; each round's own ratio (its floor and /classify runs back to back) is reported
+too, as a median and a range, which shows how far the machine moved the figure during the run.
 The clients share the machine with the server, so their CPU per request is reported too: the
 standard library's ``http.client`` (the default) costs about 0.13 ms per request here, httpx
 (``--client httpx``, what earlier figures used) about 0.85 ms, more than the floor's server
@@ -299,10 +300,22 @@ def pair_figures(floor_runs: list[dict[str, Any]], classify_runs: list[dict[str,
     cpu_floor = floor["server_cpu_ms_per_request"]
     cpu_classify = classify["server_cpu_ms_per_request"]
     cpu_ratio = cpu_floor / cpu_classify if cpu_floor and cpu_classify else None
+    # Each round's own ratio (its floor and /classify run back to back): how much the machine
+    # moved the figure while this ran.
+    per_round = [
+        (len(c["latencies"]) / c["seconds"]) / (len(f["latencies"]) / f["seconds"])
+        for f, c in zip(floor_runs, classify_runs, strict=True)
+    ]
     return {
         "classify": classify,
         "floor_echo_size": floor,
         "ratio_of_floor": ratio,
+        "ratio_per_round": {
+            "median": float(np.median(per_round)),
+            "min": float(min(per_round)),
+            "max": float(max(per_round)),
+            "rounds": len(per_round),
+        },
         "server_cpu_ratio_of_floor": cpu_ratio,
         # The classification's own server CPU: what /classify costs beyond reading the body.
         "added_server_cpu_ms": None
@@ -486,6 +499,11 @@ def print_pairs(pairs: dict[str, Any], bodies: dict[str, tuple[bytes, str, str]]
             "(goal: 70 %)"
             + ("" if cpu_ratio is None else f"; by server CPU per request: {100 * cpu_ratio:.1f} %")
             + ("; goal met" if pair["meets_goal"] else "; goal NOT met")
+        )
+        rounds = pair["ratio_per_round"]
+        print(
+            f"  per round: median {100 * rounds['median']:.1f} %, "
+            f"{100 * rounds['min']:.1f}-{100 * rounds['max']:.1f} % over {rounds['rounds']} rounds"
         )
 
 
