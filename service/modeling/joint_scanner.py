@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from service.core.compiling import njit_kernel
 from service.core.gait import N_JOINTS
 
 __all__ = ["MAX_SLOW_NUMBERS", "ScannedJoints", "scan_joints"]
@@ -205,13 +206,7 @@ class ScannedJoints:
 def _kernel() -> Any:
     global _compiled
     if _compiled is None:
-        import numba
-
-        try:
-            # Cached next to this file (or in the user's cache) so later processes load it.
-            _compiled = numba.njit(cache=True, nogil=True)(_scan_py)
-        except RuntimeError:  # no writable cache location: compile in every process instead
-            _compiled = numba.njit(nogil=True)(_scan_py)
+        _compiled = njit_kernel(_scan_py, nogil=True)
     return _compiled
 
 

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from service.core.compiling import njit_kernel
 from service.core.per_thread import PerThreadCache
 
 __all__ = ["SvmKernel", "SvmOutputs"]
@@ -217,15 +218,9 @@ def _kernels() -> Any:
         return _jit_evaluate
     with _build_lock:
         if _jit_evaluate is None:
-            import numba
 
             def jit(function: Any) -> Any:
-                options: dict[str, Any] = {"nogil": True, "error_model": "numpy"}
-                try:
-                    # Cached next to this file (or in the user's cache) for later processes.
-                    return numba.njit(cache=True, **options)(function)
-                except RuntimeError:  # no writable cache location: compile in every process
-                    return numba.njit(**options)(function)
+                return njit_kernel(function, nogil=True, error_model="numpy")
 
             _jit_scaled_kernel = jit(_scaled_kernel_py)
             _jit_pair_decisions = jit(_pair_decisions_py)

@@ -36,6 +36,7 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
+from service.core.compiling import njit_kernel
 from service.core.gait.gait import JOINT_INDEX
 from service.core.per_thread import PerThreadCache
 
@@ -991,16 +992,10 @@ def _kernels() -> None:
     with _build_lock:
         if _jit_feature_stage is not None:
             return
-        import numba
 
         def jit(function: Callable[..., Any], **extra: Any) -> Any:
             # numpy's error model: x / 0 is inf or NaN, as in the numpy version, not an error.
-            options: dict[str, Any] = {"nogil": True, "error_model": "numpy", **extra}
-            try:
-                # Cached next to this file (or in the user's cache) so later processes load it.
-                return numba.njit(cache=True, **options)(function)
-            except RuntimeError:  # no writable cache location: compile in every process
-                return numba.njit(**options)(function)
+            return njit_kernel(function, nogil=True, error_model="numpy", **extra)
 
         _jit_to_float64 = jit(_to_float64_py)
         _jit_block_sum = jit(_block_sum_py)
