@@ -218,7 +218,6 @@ def _kernels() -> Any:
         return _jit_evaluate
     with _build_lock:
         if _jit_evaluate is None:
-
             def jit(function: Any) -> Any:
                 return njit_kernel(function, nogil=True, error_model="numpy")
 
