@@ -363,6 +363,14 @@ def _row_mean_py(a: NDArray[np.float64]) -> float:
     return _jit_pairwise_sum(a, 0, a.size) / a.size
 
 
+def _has_nan_py(a: NDArray[np.float64]) -> bool:
+    """Whether the 1-D ``a`` holds a NaN (one pass, no early exit, so that it vectorises)."""
+    found = False
+    for t in range(a.size):
+        found |= a[t] != a[t]
+    return found
+
+
 def _nan_min_py(a: float, b: float) -> float:
     """``np.minimum(a, b)``: NaN when either is NaN. (``|``, not ``or``: no branch, so that a
     loop of these vectorises.)"""
@@ -385,10 +393,7 @@ def _sliding_min_py(a: NDArray[np.float64], half: int, out: NDArray[np.float64])
     ``_sliding_min_nan`` instead, since a vector minimum does not propagate NaN.
     """
     n = a.size
-    has_nan = False
-    for t in range(n):
-        has_nan |= a[t] != a[t]
-    if has_nan:
+    if _jit_has_nan(a):
         _jit_sliding_min_nan(a, half, out)
         return
     width = 2 * half + 1
@@ -445,10 +450,7 @@ def _order_statistic_py(a: NDArray[np.float64], rank: int) -> float:
     larger m, goes to ``np.partition``."""
     n = a.size
     m = n - rank
-    has_nan = False
-    for t in range(n):
-        has_nan |= a[t] != a[t]
-    if has_nan or m > _MAX_TOP_BUFFER or m < 1:
+    if m > _MAX_TOP_BUFFER or m < 1 or _jit_has_nan(a):
         return np.partition(a, rank)[rank]
     top = np.empty(m)
     for i in range(m):  # insertion sort of the first m values
@@ -961,6 +963,7 @@ _jit_pairwise_sum: Any = None
 _jit_row_mean: Any = None
 _jit_nan_min: Any = None
 _jit_nan_max: Any = None
+_jit_has_nan: Any = None
 _jit_sliding_min: Any = None
 _jit_sliding_min_nan: Any = None
 _jit_leg_length: Any = None
@@ -983,7 +986,7 @@ def _kernels() -> None:
     global _jit_to_float64, _jit_block_sum, _jit_left_half, _jit_pairwise_stack
     global _jit_pairwise_halves, _jit_pairwise_sum, _jit_row_mean, _jit_nan_min, _jit_nan_max
     global _jit_sliding_min, _jit_sliding_min_nan, _jit_leg_length, _jit_heading
-    global _jit_order_statistic
+    global _jit_order_statistic, _jit_has_nan
     global _jit_frame_values, _jit_atan2, _jit_arctan2, _jit_foot_strikes
     global _jit_gait_cycle_fallback, _jit_gait_cycle, _jit_stride_and_cycle
     global _jit_frame_stage, _jit_feature_stage
@@ -1007,6 +1010,7 @@ def _kernels() -> None:
         # Inlined where called: a call per comparison would cost more than the comparison.
         _jit_nan_min = jit(_nan_min_py, inline="always")
         _jit_nan_max = jit(_nan_max_py, inline="always")
+        _jit_has_nan = jit(_has_nan_py, inline="always")
         _jit_sliding_min_nan = jit(_sliding_min_nan_py)
         _jit_sliding_min = jit(_sliding_min_py)
         _jit_leg_length = jit(_leg_length_py)
@@ -1067,8 +1071,8 @@ def frame_values(
 
 
 def arctan2(y: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The kernels' arctangent of y / x, elementwise (same-shape finite float64 arrays), in
-    radians: what the five angle features are computed with, for tests and comparisons."""
+    """The kernels' arctangent of y / x, elementwise (same-shape float64 arrays), in radians:
+    what the five angle features are computed with, for tests and comparisons."""
     _kernels()
     y = np.ascontiguousarray(y, dtype=np.float64)
     x = np.ascontiguousarray(x, dtype=np.float64)
