@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from alembic.script import ScriptDirectory
@@ -113,3 +114,41 @@ def test_revision_0005_moves_the_allocation_counters_and_keeps_every_row(
     assert at_head == at_0004 == again
     assert at_head[1] > 0 and at_head[2] == 6
     assert _drift(fresh_database_url) == []
+
+
+@pytest.mark.only_database("postgres")
+def test_allocation_counters_are_raised_in_place_on_postgresql(fresh_database_url: str) -> None:
+    """Revision 0006: no index holds ``n_allocated`` and the pages have room, so the sign-ups'
+    raises are heap-only updates (no index entry written, none left dead). The counter is the
+    transaction's own (``pg_stat_get_xact_tuples_hot_updated``); the test fails with revision
+    0005's covering index, whose raises are never heap-only."""
+    from sqlalchemy import text
+
+    from service.db.engine import make_sessionmaker
+    from service.studies.sessions import SignUp, start_session
+    from tests.integration.conftest import create_test_study
+
+    migrate(fresh_database_url)
+    engine = make_engine(fresh_database_url)
+    try:
+        factory = make_sessionmaker(engine)
+        slug = create_test_study(factory, "in-place", datasets=(("A", 40, 6),))
+        with engine.connect() as conn:
+            options = conn.execute(text(
+                "SELECT reloptions FROM pg_class WHERE relname = 'stimulus_allocation'"
+            )).scalar_one()
+        assert options == ["fillfactor=50"]
+        with factory() as db:
+            for worker in ("W1", "W2", "W3"):
+                start_session(db, slug, SignUp(platform="mturk", worker_id=worker))
+                db.flush()
+            updated, in_place = db.execute(text(
+                "SELECT pg_stat_get_xact_tuples_updated(oid), "
+                "pg_stat_get_xact_tuples_hot_updated(oid) "
+                "FROM pg_class WHERE relname = 'stimulus_allocation'"
+            )).one()
+            db.commit()
+    finally:
+        engine.dispose()
+    assert updated == 18  # three sign-ups x six gaits, each counter raised once
+    assert in_place == updated

@@ -13,7 +13,7 @@ Design notes
   has a narrow table of its own, beside the stimulus and not in it: an update rewrites the
   whole row, and a stimulus row carries its frames (about 115 KB; on SQLite about 29 overflow
   pages, which a sign-up rewrote for each of its 6-12 gaits, 0.6 ms and 1.4 MB of WAL per
-  sign-up; revision 0005).
+  sign-up; revision 0005), and no index holds the counter (revision 0006).
 * ``answer`` rows are immutable once written (an update raises); one answer per trial.
 """
 
@@ -154,15 +154,22 @@ class StimulusAllocation(Base):
     """A stimulus' allocation counter (module docstring), one row per stimulus.
 
     ``study_id`` and ``dataset_id`` repeat the stimulus' (which never change; the row goes with
-    its stimulus), so that a sign-up's read of a study's counters is answered from one covering
-    index.
+    its stimulus), so that a sign-up reads a study's counters from this table alone, through
+    the index on ``study_id``.
+
+    No index holds ``n_allocated``, so that PostgreSQL updates a counter in place on its page
+    (a heap-only tuple: no new entry in any index), given free room there (the fillfactor: the
+    table's pages are filled only half). Every sign-up raises 6-12 counters. With
+    ``n_allocated`` in a covering index, each raise added an entry to both indexes, and the
+    study's index range filled with dead entries that every sign-up's read walked (1,529 of them
+    for 179 live rows after 150 sign-ups; revision 0006).
     """
 
     __tablename__ = "stimulus_allocation"
     __table_args__ = (
         CheckConstraint("n_allocated >= 0", name="n_allocated_nonnegative"),
-        Index("ix_stimulus_allocation_study_id_counts", "study_id", "stimulus_id", "dataset_id",
-              "n_allocated"),
+        Index("ix_stimulus_allocation_study_id", "study_id"),
+        {"postgresql_with": {"fillfactor": 50}},
     )
 
     stimulus_id: Mapped[int] = mapped_column(
@@ -235,9 +242,8 @@ class Trial(Base):
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    participant_id: Mapped[int] = mapped_column(
-        ForeignKey("participant.id", ondelete="CASCADE"), index=True
-    )
+    # Indexed by the unique (participant_id, position) above, which it leads.
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participant.id", ondelete="CASCADE"))
     position: Mapped[int] = mapped_column(Integer)
     kind: Mapped[str] = mapped_column(String(32), default=TrialKind.RATING.value)
     stimulus_id: Mapped[int] = mapped_column(
