@@ -7,9 +7,11 @@ of the table's indexes, and the dead entries piled up in the study's range of th
 index until a vacuum (1,529 for 179 live rows after 150 sign-ups), all of them walked by every
 sign-up's read of the counters. The table's fillfactor is set to 50 and the table rewritten
 (``CLUSTER``, a table of one narrow row per stimulus) so that its pages have room for the new
-versions. Measured in process (``benchmarks/pg_unit_costs.py``): 18-29 % less PostgreSQL CPU per
-sign-up. On SQLite the rows are narrow now (revision 0005), so the counters' read costs about
-the same through the new index.
+versions. Measured under the crowd (``benchmarks/study_load.py``, PostgreSQL, C=32, interleaved
+with the code before): 70-71 -> 86-88 participants/s, the sign-up's p50 145 -> 104 ms; the dead
+entries grow with the sign-ups between two vacuums, so a short run in process shows less. On
+SQLite the rows are narrow now (revision 0005), and the counters' read through the new index
+cost nothing measurable.
 
 ``trial``: ``ix_trial_participant_id`` goes; the unique ``(participant_id, position)`` leads with
 the same column and serves every lookup (and the cascade from ``participant``) it served, so it
@@ -17,7 +19,7 @@ was one more index entry written per trial for nothing.
 
 Revision ID: 0006
 Revises: 0005
-Create Date: 2026-12-21 18:10:00
+Create Date: 2026-12-21 17:15:00
 """
 
 from __future__ import annotations
