@@ -55,6 +55,9 @@ class Settings(BaseSettings):
     # Serve the common case of answers and cached stimuli in the participant lane
     # (service.web.participant_lane); false sends every request through the FastAPI routes.
     participant_lane: bool = True
+    # Serve /classify's common case (a .npy or JSON body of a few hundred KB, the model cached)
+    # in front of the middleware stack (service.web.classify_lane); false: the route serves all.
+    classify_lane: bool = True
     # Build the stimulus cache of open studies in the background at start (service.studies).
     warm_stimuli: bool = True
     # Mount POST /api/v1/echo-size, the floor benchmarks/classify.py measures /classify against

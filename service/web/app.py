@@ -21,8 +21,10 @@ from service.config import Settings, get_settings
 from service.db.engine import make_engine, make_sessionmaker
 from service.jobs.embedded import start_jobs
 from service.studies.stimuli import warm_cache
+from service.web.asgi_parts import GZIP_LEVEL, GZIP_MINIMUM_BYTES
 from service.web.auth import bootstrap_admin, install_sessions
 from service.web.body_limit import BodyLimitMiddleware
+from service.web.classify_lane import ClassifyLane
 from service.web.deps import engine_pool_options
 from service.web.error_handlers import install_error_handlers
 from service.web.participant_lane import LaneDatabase, ParticipantLane
@@ -81,7 +83,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _include_routers(app, settings)
     _install_body_limits(app, settings)
     # Stimulus JSON (up to ~2 MB) shrinks ~4x; answers and acks stay under the minimum.
-    app.add_middleware(GZipMiddleware, minimum_size=1024, compresslevel=6)
+    app.add_middleware(GZipMiddleware, minimum_size=GZIP_MINIMUM_BYTES, compresslevel=GZIP_LEVEL)
     app.state.lane_max_body_bytes = settings.max_participant_body_bytes
     return app
 
@@ -110,16 +112,22 @@ class _Warming:
 
 
 class _DemeanorApp(FastAPI):
-    """FastAPI with the participant lane in front of its whole middleware stack.
+    """FastAPI with the participant lane and the classify lane in front of its whole
+    middleware stack.
 
-    Starlette sets ``scope["app"]`` and then calls the stack built here: the lane's common
-    cases skip the error, telemetry, body-limit, gzip and session middleware (the lane catches
-    its own errors and needs none of them); everything else goes through all of them.
+    Starlette sets ``scope["app"]`` and then calls the stack built here: the lanes' common
+    cases skip the error, telemetry, body-limit, gzip and session middleware (the lanes catch
+    their own errors and need none of them); everything else goes through all of them.
     """
 
     def build_middleware_stack(self) -> ASGIApp:
-        stack = super().build_middleware_stack()
-        return ParticipantLane(stack, max_body_bytes=self.state.lane_max_body_bytes)
+        stack: ASGIApp = ParticipantLane(
+            super().build_middleware_stack(), max_body_bytes=self.state.lane_max_body_bytes
+        )
+        settings = self.state.settings
+        if settings.classify_lane:
+            stack = ClassifyLane(stack, max_body_bytes=settings.max_body_bytes)
+        return stack
 
 
 def _install_body_limits(app: FastAPI, settings: Settings) -> None:

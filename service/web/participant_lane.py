@@ -55,7 +55,7 @@ from pydantic import BaseModel, ValidationError
 from sqlalchemy import Engine
 from sqlalchemy.engine import Connection
 from starlette.responses import Response
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from service.db.awaiting import AwaitingConnection, connect_awaiting, run_awaiting
 from service.db.base import utcnow
@@ -66,6 +66,7 @@ from service.errors import DemeanorError
 from service.studies import lane as lane_cases
 from service.studies import sessions, stimuli
 from service.studies.tokens import hash_token
+from service.web.asgi_parts import LeanJSONResponse, read_body, replay, request_headers
 from service.web.routes.participant_api import answer_ack
 from service.web.routes.stimuli import MAX_STIMULUS_ID, bundle_response, stimulus_response
 from service.web.schemas.participant import AnswerBody, SessionCreate
@@ -511,7 +512,7 @@ class ParticipantLane:
             await self.app(scope, receive, send)
             return
         name, found = route
-        headers = _headers(scope)
+        headers = request_headers(scope)
         body: bytes | None = b""
         try:
             if name == "stimulus":
@@ -532,7 +533,7 @@ class ParticipantLane:
             response = None
         if response is None:
             database.handed_on[name] += 1
-            await self.app(scope, _replay(body or b"", receive), send)
+            await self.app(scope, replay(body or b"", receive), send)
             return
         database.served[name] += 1
         await response(scope, receive, send)
@@ -548,7 +549,7 @@ class ParticipantLane:
             or int(declared) > self.max_body_bytes
         ):
             return None
-        return await _read_body(receive)
+        return await read_body(receive)
 
     async def _sign_up(
         self, headers: dict[bytes, bytes], database: LaneDatabase, found: re.Match[str],
@@ -570,7 +571,7 @@ class ParticipantLane:
             return None
         # The view's fields are in SessionOut's order: the same bytes as the route's JSON
         # (tested), without building the model.
-        return _JSONResponse(201, _json_bytes(view))
+        return LeanJSONResponse(201, _json_bytes(view))
 
     async def _answer(
         self, headers: dict[bytes, bytes], database: LaneDatabase, found: re.Match[str],
@@ -593,7 +594,7 @@ class ParticipantLane:
         )
         if outcome is None:
             return None
-        return _JSONResponse(201, _json_bytes(answer_ack(outcome)))
+        return LeanJSONResponse(201, _json_bytes(answer_ack(outcome)))
 
     async def _complete(self, database: LaneDatabase, token: str) -> _Response | None:
         completion = await database.run(
@@ -601,7 +602,7 @@ class ParticipantLane:
         )
         if completion is None:
             return None
-        return _JSONResponse(200, _json_bytes(completion))
+        return LeanJSONResponse(200, _json_bytes(completion))
 
     async def _stimulus(
         self, headers: dict[bytes, bytes], database: LaneDatabase, stimulus_id: int
@@ -654,27 +655,7 @@ def _cached_clip(
     return stimuli.stimulus_cache.get(key)
 
 
-class _JSONResponse:
-    """A JSON answer sent as two ASGI messages: what Starlette's Response sends, without its
-    header machinery (content-type and content-length, as it sets them)."""
-
-    __slots__ = ("body", "status")
-
-    def __init__(self, status: int, body: str | bytes) -> None:
-        self.status = status
-        self.body = body.encode() if isinstance(body, str) else body
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        await send({
-            "type": "http.response.start",
-            "status": self.status,
-            "headers": [(b"content-length", b"%d" % len(self.body)),
-                        (b"content-type", b"application/json")],
-        })
-        await send({"type": "http.response.body", "body": self.body})
-
-
-_Response = Response | _JSONResponse
+_Response = Response | LeanJSONResponse
 _Handler = Callable[
     [ParticipantLane, dict[bytes, bytes], LaneDatabase, re.Match[str], bytes],
     Awaitable[_Response | None],
@@ -722,40 +703,5 @@ def _lane_database(scope: Scope) -> LaneDatabase | None:
     return getattr(state, "participant_lane", None)
 
 
-def _headers(scope: Scope) -> dict[bytes, bytes]:
-    # ASGI header names are lower case; the first of a repeated header is enough here.
-    found: dict[bytes, bytes] = {}
-    for name, value in scope["headers"]:
-        found.setdefault(name, value)
-    return found
-
-
 def _text(value: bytes | None) -> str | None:
     return None if value is None else value.decode("latin-1")
-
-
-async def _read_body(receive: Receive) -> bytes | None:
-    """The whole request body, or None when the client disconnected first."""
-    chunks: list[bytes] = []
-    while True:
-        message = await receive()
-        if message["type"] != "http.request":
-            return None
-        chunks.append(message.get("body", b""))
-        if not message.get("more_body", False):
-            return b"".join(chunks)
-
-
-def _replay(body: bytes, receive: Receive) -> Receive:
-    """A ``receive`` that gives ``body`` once, then whatever the connection sends next."""
-    sent = False
-
-    async def replay() -> Message:
-        nonlocal sent
-        if not sent:
-            sent = True
-            message: dict[str, Any] = {"type": "http.request", "body": body, "more_body": False}
-            return message
-        return await receive()
-
-    return replay

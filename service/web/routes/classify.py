@@ -44,7 +44,16 @@ from service.web.schemas.classify import (
     EchoSizeAnswer,
 )
 
-__all__ = ["UPLOAD_SUFFIXES", "benchmark_router", "model_cache", "router"]
+__all__ = [
+    "INLINE_BODY_BYTES",
+    "UPLOAD_SUFFIXES",
+    "app_model_cache",
+    "benchmark_router",
+    "classify_json_body",
+    "classify_npy_body",
+    "model_cache",
+    "router",
+]
 
 
 @asynccontextmanager
@@ -71,7 +80,12 @@ _cache_lock = threading.Lock()
 
 def model_cache(request: Request) -> ActiveModelCache:
     """The app's served-model cache, created on first use (it needs the lifespan's sessions)."""
-    state = request.app.state
+    return app_model_cache(request.app)
+
+
+def app_model_cache(app: Any) -> ActiveModelCache:
+    """``model_cache`` of an app (``scope["app"]`` in front of the middleware stack)."""
+    state = app.state
     cache: ActiveModelCache | None = getattr(state, "model_cache", None)
     if cache is None:
         with _cache_lock:
@@ -87,7 +101,8 @@ def _json(content: Any, status_code: int = 200) -> Response:
     return Response(orjson.dumps(content), status_code=status_code, media_type="application/json")
 
 
-def _classify_json(model: LoadedModel, body: bytes) -> Any:
+def classify_json_body(model: LoadedModel, body: bytes) -> Any:
+    """The answer to a JSON body (one gait or a batch); ``Unprocessable`` names what is wrong."""
     try:
         parsed = parse_classify_body(body)
     except GaitPayloadError as exc:
@@ -101,7 +116,9 @@ def _classify_json(model: LoadedModel, body: bytes) -> Any:
     return {"results": answers, "model": model.info()}
 
 
-def _classify_npy(model: LoadedModel, body: bytes, raw_query: bytes) -> Any:
+def classify_npy_body(model: LoadedModel, body: bytes, raw_query: bytes) -> Any:
+    """The answer to a ``.npy`` body with its query (``fps``, ``units``); ``Unprocessable``
+    names what is wrong."""
     query, repeated = query_fields(raw_query)
     try:
         gait = gait_from_npy(body, query, repeated)
@@ -206,11 +223,11 @@ async def classify(request: Request) -> Response:
     if content_type.startswith(NPY_CONTENT_TYPE):
         query = request.scope.get("query_string", b"")
         if len(body) <= INLINE_BODY_BYTES:
-            return _json(_classify_npy(model, body, query))
-        return _json(await run_in_threadpool(_classify_npy, model, body, query))
+            return _json(classify_npy_body(model, body, query))
+        return _json(await run_in_threadpool(classify_npy_body, model, body, query))
     if len(body) <= INLINE_BODY_BYTES:
-        return _json(_classify_json(model, body))
-    return _json(await run_in_threadpool(_classify_json, model, body))
+        return _json(classify_json_body(model, body))
+    return _json(await run_in_threadpool(classify_json_body, model, body))
 
 
 for _path in ("/classify", "/api/v1/classify"):
