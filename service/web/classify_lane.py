@@ -1,8 +1,9 @@
 """The classify lane: ``POST /classify``'s common case answered in front of the middleware stack.
 
-/classify's own work for a 300-frame gait is a few hundred microseconds of server CPU, and
-FastAPI's middleware stack (errors, telemetry, body limit, gzip, sessions), its router and its
-request wrapper cost every request about a third of that again (``benchmarks/classify.py``,
+/classify's own work for a 300-frame gait sent as ``.npy`` is about 0.1 ms of CPU in a warm
+process, and FastAPI's middleware stack (errors, telemetry, body limit, gzip, sessions), its
+router and its request wrapper cost a request more than that: through them the request took
+0.59 ms of server CPU, in front of them 0.30 ms (``benchmarks/classify.py --compare-with``,
 BENCHMARKS.md). For the common case, this ASGI app calls the route's own functions
 (``classify_npy_body``, ``classify_json_body``) on the event loop, as the route does for bodies
 this small, and sends their answer:
