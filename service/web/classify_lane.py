@@ -70,13 +70,14 @@ class ClassifyLane:
         content_type = headers.get(b"content-type", b"")
         is_npy = content_type.startswith(_NPY)
         declared = headers.get(b"content-length", b"")
-        model = app_model_cache(scope["app"]).cached()
-        if (
-            model is None  # the route loads it, off the loop
-            or not (is_npy or content_type.startswith(_JSON))
-            or not declared.isdigit()
-            or int(declared) > self.limit
-        ):
+        model = (
+            app_model_cache(scope["app"]).cached()  # None: the route loads it, off the loop
+            if (is_npy or content_type.startswith(_JSON))
+            and declared.isdigit()
+            and int(declared) <= self.limit
+            else None
+        )
+        if model is None:
             self.handed_on += 1
             await self.app(scope, receive, send)
             return
