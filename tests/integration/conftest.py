@@ -8,6 +8,8 @@
 * ``sessionmaker_`` (per test): sessions bound to one connection inside an outer transaction
   (``join_transaction_mode="create_savepoint"``) that is rolled back after the test, so a test sees
   only its own rows and can assert exact counts. ``session.commit()`` inside works as usual.
+* ``factory`` (per test): a plain sessionmaker on ``migrated_url``, whose commits are real (the
+  tests using it store what they need under their own names, a trained model for instance).
 * ``app`` / ``client`` (per test): ``create_app(Settings(database_url=migrated_url,
   embedded_worker=False, data_dir=tmp_path))`` and a ``TestClient`` running its lifespan. These
   commit for real into the shared migrated database, so tests using them must create their own
@@ -30,7 +32,7 @@ from typing import Any
 import pytest
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.db.engine import make_engine
+from service.db.engine import make_engine, make_sessionmaker
 from service.db.migrate import migrate
 
 IN_CI = os.environ.get("CI", "").lower() == "true"
@@ -143,6 +145,13 @@ def sessionmaker_(migrated_url: str) -> Iterator[sessionmaker[Session]]:
         outer.rollback()
         connection.close()
         engine.dispose()
+
+
+@pytest.fixture
+def factory(migrated_url: str) -> Iterator[sessionmaker[Session]]:
+    engine = make_engine(migrated_url)
+    yield make_sessionmaker(engine)
+    engine.dispose()
 
 
 @pytest.fixture

@@ -12,7 +12,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
-from service.db.engine import make_engine, make_sessionmaker, session_scope
+from service.db.engine import session_scope
 from service.db.repositories import labels as label_rows
 from service.db.repositories import models as model_rows
 from service.modeling.features import decode_frames
@@ -21,13 +21,6 @@ from tests.integration.ml_support import seed_small_study, store_trained_model
 
 # Six gaits, no HD: two HS, one each of S, N, D.
 LEVELS = ("HS", "S", "N", "D", "HS", "S")
-
-
-@pytest.fixture
-def factory(migrated_url: str) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(migrated_url)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 def _label(level: str, r: float) -> dict[str, Any]:

@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from service.config import Settings
 from service.core.gait import JOINT_NAMES
 from service.core.gait.features import compute_features_many
-from service.db.engine import make_engine, make_sessionmaker, session_scope
+from service.db.engine import session_scope
 from service.db.migrate import migrate
 from service.db.repositories import models as model_rows
 from service.modeling.gait_payload import parse_classify_body
@@ -24,13 +24,6 @@ from service.web.app import create_app
 from tests.integration.ml_support import gait_body, store_trained_model
 
 LEVELS5 = {"HS", "S", "N", "D", "HD"}
-
-
-@pytest.fixture
-def factory(migrated_url: str) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(migrated_url)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 @pytest.fixture

@@ -21,7 +21,6 @@ from httpx import Response
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
-from service.db.engine import make_engine, make_sessionmaker
 from service.db.migrate import migrate
 from service.web.app import create_app
 from service.web.classify_lane import ClassifyLane
@@ -48,13 +47,6 @@ def settings(url: str, folder: Path, *, lane: bool) -> Settings:
         max_body_bytes=2_000_000,
         classify_lane=lane,
     )
-
-
-@pytest.fixture
-def factory(migrated_url: str) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(migrated_url)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 @pytest.fixture

@@ -13,17 +13,9 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.cli import main
 from service.config import Settings, get_settings
-from service.db.engine import make_engine, make_sessionmaker
 from service.modeling.gait_minimum import CLASSIFY_MINIMUM, GaitMinimum
 from service.web.app import create_app
 from tests.integration.ml_support import gait_body, store_trained_model
-
-
-@pytest.fixture
-def factory(migrated_url: str) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(migrated_url)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 @pytest.fixture

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -10,19 +9,12 @@ from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
-from service.db.engine import make_engine, make_sessionmaker, session_scope
+from service.db.engine import session_scope
 from service.db.repositories import models as model_rows
 from service.errors import NotFound
 from service.modeling.serving import ActiveModelCache
 from service.web.app import create_app
 from tests.integration.ml_support import gait_body, store_trained_model
-
-
-@pytest.fixture
-def factory(migrated_url: str) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(migrated_url)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 def _client(url: str, folder: Path, refresh_s: float) -> TestClient:

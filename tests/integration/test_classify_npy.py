@@ -16,7 +16,6 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
 from service.core.gait import load_gait
-from service.db.engine import make_engine, make_sessionmaker
 from service.modeling.gait_payload import GaitPayloadError
 from service.modeling.npy_payload import gait_from_npy, query_fields
 from service.web.app import create_app
@@ -36,13 +35,6 @@ def npy_with_header(header: str, data: bytes, version: tuple[int, int] = (1, 0))
     text = header.encode("latin1")
     length = struct.pack("<H" if version == (1, 0) else "<I", len(text))
     return b"\x93NUMPY" + bytes(version) + length + text + data
-
-
-@pytest.fixture
-def factory(migrated_url: str) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(migrated_url)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 @pytest.fixture

@@ -18,18 +18,10 @@ from service.config import Settings, get_settings
 from service.core.gait.features import FEATURE_NAMES, compute_features
 from service.core.gait.gait import Gait
 from service.core.gait.synth import random_walker_params, synthesize_walk
-from service.db.engine import make_engine, make_sessionmaker
 from service.web.app import create_app
 from tests.integration.ml_support import store_trained_model, synthetic_training_set
 
 TRAINING_SEED = 0
-
-
-@pytest.fixture
-def factory(migrated_url: str) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(migrated_url)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 @pytest.fixture

@@ -6,12 +6,10 @@ import io
 import subprocess
 import sys
 import textwrap
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -37,13 +35,6 @@ def _dispatchers() -> dict[str, Any]:
 
 def _signatures() -> dict[str, int]:
     return {name: len(d.signatures) for name, d in _dispatchers().items()}
-
-
-@pytest.fixture
-def factory(migrated_url: str) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(migrated_url)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 def test_requests_after_the_warm_up_compile_nothing_new(

@@ -7,7 +7,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +14,7 @@ import pytest
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
-from service.db.engine import make_engine, make_sessionmaker, session_scope
+from service.db.engine import session_scope
 from service.db.repositories import jobs as job_rows
 from service.jobs.queue import make_huey
 from service.jobs.system import JobSystem
@@ -46,13 +45,6 @@ system.huey.create_consumer(workers=1, periodic=False, initial_delay=0.05, max_d
 
 def _slow(*_args: Any) -> dict[str, Any]:  # the test side only submits; workers run the job
     raise AssertionError("the test process must not run the job")
-
-
-@pytest.fixture
-def factory(migrated_url: str) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(migrated_url)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 def _start_worker(script: Path) -> subprocess.Popen[bytes]:

@@ -14,17 +14,10 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.cli import main
 from service.config import Settings
-from service.db.engine import make_engine, make_sessionmaker, session_scope
+from service.db.engine import session_scope
 from service.db.models.study import Participant, Study, StudyStatus
 from service.web.app import create_app
 from tests.integration.ml_support import free_port, live_server, seed_small_study
-
-
-@pytest.fixture
-def factory(migrated_url: str) -> Iterator[sessionmaker[Session]]:
-    engine = make_engine(migrated_url)
-    yield make_sessionmaker(engine)
-    engine.dispose()
 
 
 @pytest.fixture
