@@ -1,7 +1,7 @@
 """The classify lane (``service.web.classify_lane``) against the route it stands in front of.
 
 Two apps on one database, one with the lane and one without (``classify_lane=False``), get the
-same requests: every answer must be the same bytes with the same status and headers, and the
+same requests: every answer must have the same status, decoded body and headers, and the
 lane's counters must show which of the two paths answered, so that a lane that handed
 everything on (or served what it should not) fails here.
 """
