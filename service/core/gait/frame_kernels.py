@@ -26,6 +26,7 @@ for bit, on every call and in every batch.
 numba is imported on first use, so importing the gait package stays fast for commands that never
 compute a feature; ``service.modeling.warmup`` loads the kernels before a server needs them.
 """
+
 from __future__ import annotations
 
 import math
@@ -1031,9 +1032,7 @@ def _kernels() -> None:
 
 def frame_values(
     q: NDArray[np.float64], fx: NDArray[np.float64], fz: NDArray[np.float64]
-) -> tuple[
-    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]
-]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Per-frame values of a batch of gaits in the (16, 3, N, T) component layout.
 
     Parameters
