@@ -11,7 +11,6 @@ from __future__ import annotations
 import io
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import orjson
@@ -124,18 +123,20 @@ def _chunks(body: bytes) -> Iterator[bytes]:
 
 
 LONG = np.array(gait_body(n_frames=2_000, seed=6)["joints"])
-HANDED_ON: dict[str, tuple[str, Any, dict[str, str]]] = {
-    "a malformed .npy (fps missing)": ("/classify", npy(GAIT), NPY),
-    "a .npy too short to classify": ("/classify?fps=30", npy(GAIT[:5]), NPY),
-    "malformed JSON": ("/classify", b'{"fps": 30, "joints": [[[0, 0', JSON),
-    "JSON without joints": ("/classify", b'{"fps": 30}', JSON),
-    "a body over the inline limit": ("/classify?fps=30", npy(LONG), NPY),
+# Each case: path, body, headers, the status both paths answer.
+HANDED_ON: dict[str, tuple[str, bytes, dict[str, str], int]] = {
+    "a malformed .npy (fps missing)": ("/classify", npy(GAIT), NPY, 422),
+    "a .npy too short to classify": ("/classify?fps=30", npy(GAIT[:5]), NPY, 422),
+    "malformed JSON": ("/classify", b'{"fps": 30, "joints": [[[0, 0', JSON, 422),
+    "JSON without joints": ("/classify", b'{"fps": 30}', JSON, 422),
+    "a body over the inline limit": ("/classify?fps=30", npy(LONG), NPY, 200),
     "another content type": (
         "/classify", orjson.dumps({"fps": 30, "joints": GAIT.tolist()}),
-        {"content-type": "text/plain"},
+        {"content-type": "text/plain"}, 200,
     ),
-    "no declared length (chunked)": ("/classify?fps=30", _chunks(npy(GAIT)), NPY),
+    "no declared length (chunked)": ("/classify?fps=30", npy(GAIT), NPY, 200),
 }
+CHUNKED = {"no declared length (chunked)"}  # sent in pieces, without a Content-Length
 
 
 @pytest.mark.parametrize("case", list(HANDED_ON))
@@ -143,21 +144,20 @@ def test_everything_else_goes_to_the_route(
     apps: tuple[TestClient, TestClient], case: str
 ) -> None:
     fast, reference = apps
-    path, body, headers = HANDED_ON[case]
+    path, body, headers, status = HANDED_ON[case]
     lane = lane_of(fast)
     served, handed_on = lane.served, lane.handed_on
-    if case == "no declared length (chunked)":  # a generator is consumed: one each
-        answers = [client.post(path, content=_chunks(npy(GAIT)), headers=headers)
-                   for client in (fast, reference)]
-    else:
-        answers = [client.post(path, content=body, headers=headers)
-                   for client in (fast, reference)]
+    answers = [
+        client.post(path, content=_chunks(body) if case in CHUNKED else body, headers=headers)
+        for client in (fast, reference)
+    ]
     same_answer(*answers)
     assert (lane.served, lane.handed_on) == (served, handed_on + 1)
+    assert answers[0].status_code == status, answers[0].text
+    if status == 422:
+        assert answers[0].json()["detail"]
     if case == "a body over the inline limit":
-        assert len(body) > INLINE_BODY_BYTES and answers[0].status_code == 200
-    if case.startswith(("a malformed", "a .npy too", "malformed", "JSON without")):
-        assert answers[0].status_code == 422 and answers[0].json()["detail"]
+        assert len(body) > INLINE_BODY_BYTES
 
 
 def test_a_multipart_upload_goes_to_the_route(apps: tuple[TestClient, TestClient]) -> None:
