@@ -17,7 +17,7 @@ from pathlib import Path
 
 import service.modeling.joint_scanner as joint_scanner
 
-# Four frames of 16 joints at the origin: a body the compiled scanner reads.
+# Four frames of 16 joints, all at one point: a body the compiled scanner reads.
 FRAMES = "[" + ",".join(["[" + ",".join(["[0.5,1,-2]"] * 16) + "]"] * 4) + "]"
 SCAN = f"assert scanner.scan_joints({FRAMES!r}.encode(), 0) is not None"
 
