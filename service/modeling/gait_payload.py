@@ -152,7 +152,8 @@ def gait_from_payload(
     check_bools : bool
         Look for booleans among the numbers (the caller may know there are none).
     joints_array : ndarray, optional
-        The joints, already read by the fast path (``obj["joints"]`` is then a placeholder).
+        The joints, already read by the fast path (``obj["joints"]`` is then a placeholder),
+        which has checked that every value is finite.
     """
     if not isinstance(obj, dict):
         raise GaitPayloadError(
@@ -181,7 +182,7 @@ def gait_from_payload(
     else:
         array = _joint_array(obj["joints"], where=where, check_bools=check_bools)
     try:
-        frames, fps_value = validate_frames(array, fps)
+        frames, fps_value = validate_frames(array, fps, known_finite=joints_array is not None)
     except GaitValidationError as exc:
         raise GaitPayloadError(f"{where}{exc}") from exc
     if "joint_names" in obj:
@@ -215,7 +216,7 @@ def in_metres(
 
 _JOINTS_KEY = b'"joints"'
 _NUMBER_BYTES = b"0123456789.-+eE"
-_WHITESPACE = b" \t\n\r"
+_WHITESPACE_BYTES = frozenset((b" ", b"\t", b"\n", b"\r"))
 _BRACKETS_TO_SPACES = bytes.maketrans(b"[]", b"  ")
 # JSON's number grammar beyond what numpy's parser refuses, checked on the bytes as an array:
 # a '+' only right after an exponent's 'e' or 'E', a '.' only between two digits. (A leading
@@ -231,11 +232,10 @@ def _fast_single_gait(body: bytes) -> tuple[dict[str, Any], NDArray[np.float64]]
     found = body.find(_JOINTS_KEY)
     if found < 0:
         return None
-    key = found + len(_JOINTS_KEY)
-    colon = len(body) - len(body[key:].lstrip(_WHITESPACE))
+    colon = _after_whitespace(body, found + len(_JOINTS_KEY))
     if body[colon : colon + 1] != b":":
         return None
-    start = len(body) - len(body[colon + 1 :].lstrip(_WHITESPACE))
+    start = _after_whitespace(body, colon + 1)
     scanned = scan_joints(body, start)
     if scanned is None:
         return None  # not a T x 16 x 3 array of JSON numbers: the general path says why
@@ -275,6 +275,14 @@ def _fast_single_gait(body: bytes) -> tuple[dict[str, Any], NDArray[np.float64]]
     if not np.isfinite(values).all():
         return None  # a number overflowed: orjson refuses it, the general path says so
     return obj, values.reshape(n_frames, N_JOINTS, 3)
+
+
+def _after_whitespace(body: bytes, i: int) -> int:
+    """The index of the first byte at or after ``i`` that is not JSON whitespace (a loop over
+    the few there are: ``body[i:].lstrip()`` would copy the rest of the body)."""
+    while body[i : i + 1] in _WHITESPACE_BYTES:
+        i += 1
+    return i
 
 
 def _json_number_grammar(text: NDArray[np.uint8]) -> bool:

@@ -211,3 +211,52 @@ def test_whitespace_inside_the_joints_takes_the_fast_path() -> None:
 )
 def test_irregular_arrays_are_left_to_the_general_path(joints: bytes) -> None:
     assert scan_joints(joints, 0) is None
+
+
+def _number_shapes() -> list[str]:
+    """One number of every shape around the word-at-a-time reader's limits: signs, 1 to 9
+    integer digits, 0 to 9 decimals, with and without an exponent (digits drawn at random)."""
+    rng = np.random.default_rng(11)
+
+    def digits(count: int, *, lead: bool) -> str:
+        text = "".join(str(d) for d in rng.integers(0, 10, count))
+        return str(rng.integers(1, 10)) + text[1:] if lead and count > 1 else text
+
+    shapes = []
+    for sign in ("", "-"):
+        for integer in range(1, 10):
+            for decimals in range(10):
+                for exponent in ("", "e5", "E-3", "e+2"):
+                    whole = digits(integer, lead=True)
+                    fraction = "." + digits(decimals, lead=False) if decimals else ""
+                    shapes.append(sign + whole + fraction + exponent)
+    return shapes + ["0", "-0", "0.0", "-0.0", "0.000001", "-0.0000001", "1234567.1234567"]
+
+
+@pytest.mark.parametrize("at_end", [False, True], ids=["inside", "last-in-buffer"])
+def test_every_number_shape_reads_as_float_reads_it(at_end: bool) -> None:
+    # The reader loads 8 or 16 bytes past a number's start; the last numbers of a buffer take
+    # its byte-at-a-time path. Each shape is read inside a frame and as the buffer's last.
+    for number in _number_shapes():
+        numbers = ["0.5"] * 47 + [number] if at_end else [number] + ["0.5"] * 47
+        joints = _joints_text(numbers, [""]).encode()
+        scanned = scan_joints(joints, 0)
+        assert scanned is not None and scanned.frames is not None, number
+        assert scanned.end == len(joints)
+        got = scanned.frames.reshape(-1)[47 if at_end else 0]
+        want = 0.0 if number == "-0" else float(number)  # "-0" is the integer 0
+        assert np.float64(got).view(np.int64) == np.float64(want).view(np.int64), number
+
+
+@pytest.mark.parametrize(
+    "number",
+    [b"01", b"-01.5", b"00.5", b"1.", b"-", b"-.5", b".5", b"1.e5", b"1e", b"1.5e+", b"+1", b"1-"]
+    + [b"1.5" + bytes([byte]) for byte in (0x2F, 0x3A, 0xFA, 0xFF)]  # around the digits; carries
+    + [bytes([byte]) + b"5" for byte in (0xFA, 0xFF)],
+)
+def test_malformed_numbers_fail_the_scan(number: bytes) -> None:
+    for at_end in (False, True):
+        numbers = [b"0.5"] * 47
+        numbers.insert(47 if at_end else 0, number)
+        joints = _joints_text([n.decode("latin-1") for n in numbers], [""]).encode("latin-1")
+        assert scan_joints(joints, 0) is None, (number, at_end)
