@@ -230,7 +230,7 @@ def _number_shapes() -> list[str]:
                     whole = digits(integer, lead=True)
                     fraction = "." + digits(decimals, lead=False) if decimals else ""
                     shapes.append(sign + whole + fraction + exponent)
-    return shapes + ["0", "-0", "0.0", "-0.0", "0.000001", "-0.0000001", "1234567.1234567"]
+    return [*shapes, "0", "-0", "0.0", "-0.0", "0.000001", "-0.0000001", "1234567.1234567"]
 
 
 @pytest.mark.parametrize("at_end", [False, True], ids=["inside", "last-in-buffer"])
