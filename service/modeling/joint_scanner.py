@@ -63,6 +63,7 @@ _jit_digits_value: Any = None
 _jit_is_space: Any = None
 _jit_common_number: Any = None
 _jit_any_number: Any = None
+_build_lock = threading.Lock()
 
 # Eight bytes at a time (SWAR), as simdjson and fast_float read digits: bytes in a uint64,
 # the first byte lowest. Every constant is a uint64, so that numba keeps the arithmetic in
@@ -361,7 +362,11 @@ def _kernel() -> Any:
     global _compiled, _jit_address, _jit_load_byte, _jit_load_word, _jit_trailing_zeros
     global _jit_word_at, _jit_non_digits, _jit_digits_value, _jit_is_space
     global _jit_common_number, _jit_any_number
-    if _compiled is None:
+    if _compiled is not None:
+        return _compiled
+    with _build_lock:  # the callees are globals that the kernel reads when it compiles
+        if _compiled is not None:
+            return _compiled
         _jit_address, _jit_load_byte, _jit_load_word, _jit_trailing_zeros = _intrinsics()
 
         # Inlined: a call per byte or number would cost more than the work.
@@ -374,7 +379,7 @@ def _kernel() -> Any:
         _jit_is_space = inlined(_is_space_py)
         _jit_common_number = inlined(_common_number_py)
         _jit_any_number = inlined(_any_number_py)
-        _compiled = njit_kernel(_scan_py, nogil=True)
+        _compiled = njit_kernel(_scan_py, nogil=True)  # bound last: the flag that all are ready
     return _compiled
 
 
