@@ -32,7 +32,6 @@ import tempfile
 os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="demeanor-features-ab-")
 
 import argparse
-import importlib.util
 import json
 import platform
 import shutil
@@ -46,23 +45,15 @@ import numpy as np
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
+sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
+
+from ab_support import alternated_medians, load_compared  # noqa: E402
 
 from service.core.gait import frame_kernels  # noqa: E402
 from service.core.gait.footstrikes import rule_parameters  # noqa: E402
 from service.core.gait.synth import random_walker_params, synthesize_walk  # noqa: E402
 
 KERNELS = Path("service/core/gait/frame_kernels.py")
-
-
-def load_compared(checkout: Path) -> ModuleType:
-    """The other checkout's ``frame_kernels``, as the module ``compared_frame_kernels``."""
-    spec = importlib.util.spec_from_file_location("compared_frame_kernels", checkout / KERNELS)
-    if spec is None or spec.loader is None:
-        raise SystemExit(f"--compare-with {checkout}: cannot load {KERNELS} from it")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # numba resolves the kernels' globals through it
-    spec.loader.exec_module(module)
-    return module
 
 
 def walks(n_frames: int, count: int = 5) -> list[np.ndarray]:
@@ -89,27 +80,6 @@ def largest_difference(modules: dict[str, ModuleType], gaits: list[np.ndarray]) 
     return worst
 
 
-def timed_rounds(
-    modules: dict[str, ModuleType], frames: np.ndarray, rounds: int, calls: int, pollute: int
-) -> dict[str, list[float]]:
-    """Per module, each round's median microseconds per call, the modules alternating."""
-    params = rule_parameters(30.0, frames.shape[1])
-    junk = np.ones(max(pollute // 8, 1)) if pollute else None
-    medians: dict[str, list[float]] = {name: [] for name in modules}
-    for _ in range(rounds):
-        for name, module in modules.items():
-            module.gait_features(frames, 30.0, params)
-            times = np.empty(calls)
-            for i in range(calls):
-                if junk is not None:
-                    junk[::8] += 1.0  # one write per cache line
-                start = time.perf_counter_ns()
-                module.gait_features(frames, 30.0, params)
-                times[i] = time.perf_counter_ns() - start
-            medians[name].append(float(np.median(times)) / 1000.0)
-    return medians
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--compare-with", type=Path, required=True, metavar="CHECKOUT")
@@ -123,12 +93,26 @@ def main() -> int:
     if min(args.rounds, args.calls, args.frames - 1) < 1:
         parser.error("--rounds and --calls must be positive, --frames at least 2")
     try:
-        modules = {"this checkout": frame_kernels, "compared": load_compared(args.compare_with)}
+        compared = load_compared(args.compare_with, KERNELS, "compared_frame_kernels")
+        modules = {"this checkout": frame_kernels, "compared": compared}
         gaits = walks(args.frames)
         started = time.perf_counter()
         difference = largest_difference(modules, gaits)  # also compiles both
         compile_s = time.perf_counter() - started
-        medians = timed_rounds(modules, gaits[0], args.rounds, args.calls, args.pollute_bytes)
+        frames = gaits[0]
+        params = rule_parameters(30.0, frames.shape[1])
+        junk = np.ones(max(args.pollute_bytes // 8, 1))
+
+        def pollute() -> None:
+            junk[::8] += 1.0  # one write per cache line
+
+        medians = alternated_medians(
+            modules,
+            lambda module: module.gait_features(frames, 30.0, params),
+            rounds=args.rounds,
+            calls=args.calls,
+            between=pollute if args.pollute_bytes else None,
+        )
     finally:
         shutil.rmtree(os.environ["NUMBA_CACHE_DIR"], ignore_errors=True)
     ours = float(np.median(medians["this checkout"]))

@@ -30,12 +30,10 @@ import tempfile
 os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="demeanor-scanner-ab-")
 
 import argparse
-import importlib.util
 import json
 import platform
 import shutil
 import sys
-import time
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -47,23 +45,13 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO_ROOT))
 sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
 
+from ab_support import alternated_medians, load_compared  # noqa: E402
 from classify import gait_body, gait_frames  # noqa: E402
 
 from service.modeling import joint_scanner  # noqa: E402
 
 SCANNER = Path("service/modeling/joint_scanner.py")
 _JOINTS = b'"joints":'
-
-
-def load_compared(checkout: Path) -> ModuleType:
-    """The other checkout's ``joint_scanner``, as the module ``compared_joint_scanner``."""
-    spec = importlib.util.spec_from_file_location("compared_joint_scanner", checkout / SCANNER)
-    if spec is None or spec.loader is None:
-        raise SystemExit(f"--compare-with {checkout}: cannot load {SCANNER} from it")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # numba resolves the kernel's globals through it
-    spec.loader.exec_module(module)
-    return module
 
 
 def bodies(n_frames: int) -> dict[str, bytes]:
@@ -97,24 +85,6 @@ def same_values(modules: dict[str, ModuleType], body: bytes) -> bool:
     return bool(np.array_equal(ours.view(np.int64), theirs.view(np.int64)))
 
 
-def timed_rounds(
-    modules: dict[str, ModuleType], body: bytes, rounds: int, calls: int
-) -> dict[str, list[float]]:
-    """Per module, each round's median microseconds per call, the modules alternating."""
-    start = joints_start(body)
-    medians: dict[str, list[float]] = {name: [] for name in modules}
-    for _ in range(rounds):
-        for name, module in modules.items():
-            module.scan_joints(body, start)
-            times = np.empty(calls)
-            for i in range(calls):
-                began = time.perf_counter_ns()
-                module.scan_joints(body, start)
-                times[i] = time.perf_counter_ns() - began
-            medians[name].append(float(np.median(times)) / 1000.0)
-    return medians
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--compare-with", type=Path, required=True, metavar="CHECKOUT")
@@ -128,10 +98,17 @@ def main() -> int:
         parser.error("--rounds, --calls and --frames must be positive")
     results: dict[str, Any] = {}
     try:
-        modules = {"this": joint_scanner, "compared": load_compared(args.compare_with)}
+        compared = load_compared(args.compare_with, SCANNER, "compared_joint_scanner")
+        modules = {"this": joint_scanner, "compared": compared}
         for name, body in bodies(args.frames).items():
             same = same_values(modules, body)  # also compiles both
-            medians = timed_rounds(modules, body, args.rounds, args.calls)
+            start = joints_start(body)
+            medians = alternated_medians(
+                modules,
+                lambda module, body=body, start=start: module.scan_joints(body, start),
+                rounds=args.rounds,
+                calls=args.calls,
+            )
             ours, theirs = (float(np.median(medians[m])) for m in ("this", "compared"))
             results[name] = {
                 "bytes": len(body),
