@@ -60,7 +60,7 @@ _jit_trailing_zeros: Any = None
 _jit_word_at: Any = None
 _jit_non_digits: Any = None
 _jit_digits_value: Any = None
-_jit_is_space: Any = None
+_jit_space_end: Any = None
 _jit_common_number: Any = None
 _jit_any_number: Any = None
 _build_lock = threading.Lock()
@@ -181,10 +181,16 @@ def _common_number_py(src: int, i: int, n: int) -> tuple[Any, float]:
     return first + np.int64(digits), -value if negative and whole != _ZERO else value
 
 
-def _is_space_py(byte: int) -> bool:
-    """JSON whitespace: space, tab, newline, carriage return. Every byte of the array's own
-    syntax is above 32, so a byte of compact JSON fails on the first comparison."""
-    return byte <= 32 and (byte == 32 or byte == 9 or byte == 10 or byte == 13)
+def _space_end_py(src: int, i: int, n: int) -> int:
+    """The first index at or after ``i`` whose byte is not JSON whitespace (space, tab,
+    newline, carriage return), or ``n``. Every byte of the array's own syntax is above 32, so
+    a byte of compact JSON fails on the first comparison."""
+    while i < n:
+        byte = _jit_load_byte(src, i)
+        if byte > 32 or not (byte == 32 or byte == 9 or byte == 10 or byte == 13):
+            break
+        i += 1
+    return i
 
 
 def _any_number_py(src: int, i: int, n: int) -> tuple[int, int, float]:
@@ -287,20 +293,17 @@ def _scan_py(
         return 1, 0, 0, 0
     i += 1
     while True:
-        while i < n and _jit_is_space(_jit_load_byte(src, i)):
-            i += 1
+        i = _jit_space_end(src, i, n)
         if i >= n or _jit_load_byte(src, i) != 91:
             return 2, 0, 0, 0
         i += 1
         for joint in range(N_JOINTS):
-            while i < n and _jit_is_space(_jit_load_byte(src, i)):
-                i += 1
+            i = _jit_space_end(src, i, n)
             if i >= n or _jit_load_byte(src, i) != 91:
                 return 3, 0, 0, 0
             i += 1
             for coordinate in range(3):
-                while i < n and _jit_is_space(_jit_load_byte(src, i)):
-                    i += 1
+                i = _jit_space_end(src, i, n)
                 if count >= capacity:
                     return 14, 0, 0, 0
                 stop, value = _jit_common_number(src, i, n)
@@ -317,8 +320,7 @@ def _scan_py(
                 values[count] = value
                 count += 1
                 i = stop
-                while i < n and _jit_is_space(_jit_load_byte(src, i)):
-                    i += 1
+                i = _jit_space_end(src, i, n)
                 if coordinate < 2:
                     if i >= n or _jit_load_byte(src, i) != 44:  # ','
                         return 8, 0, 0, 0
@@ -326,8 +328,7 @@ def _scan_py(
             if i >= n or _jit_load_byte(src, i) != 93:  # ']'
                 return 9, 0, 0, 0
             i += 1
-            while i < n and _jit_is_space(_jit_load_byte(src, i)):
-                i += 1
+            i = _jit_space_end(src, i, n)
             if joint < N_JOINTS - 1:
                 if i >= n or _jit_load_byte(src, i) != 44:
                     return 10, 0, 0, 0
@@ -335,8 +336,7 @@ def _scan_py(
         if i >= n or _jit_load_byte(src, i) != 93:
             return 11, 0, 0, 0
         i += 1
-        while i < n and _jit_is_space(_jit_load_byte(src, i)):
-            i += 1
+        i = _jit_space_end(src, i, n)
         if i < n and _jit_load_byte(src, i) == 44:
             i += 1
             continue
@@ -360,7 +360,7 @@ class ScannedJoints:
 
 def _kernel() -> Any:
     global _compiled, _jit_address, _jit_load_byte, _jit_load_word, _jit_trailing_zeros
-    global _jit_word_at, _jit_non_digits, _jit_digits_value, _jit_is_space
+    global _jit_word_at, _jit_non_digits, _jit_digits_value, _jit_space_end
     global _jit_common_number, _jit_any_number
     if _compiled is not None:
         return _compiled
@@ -376,7 +376,7 @@ def _kernel() -> Any:
         _jit_word_at = inlined(_word_at_py)
         _jit_non_digits = inlined(_non_digits_py)
         _jit_digits_value = inlined(_digits_value_py)
-        _jit_is_space = inlined(_is_space_py)
+        _jit_space_end = inlined(_space_end_py)
         _jit_common_number = inlined(_common_number_py)
         _jit_any_number = inlined(_any_number_py)
         _compiled = njit_kernel(_scan_py, nogil=True)  # bound last: the flag that all are ready
