@@ -47,17 +47,17 @@ PSITURK_PER_S = 37
 TARGET_FACTOR = 5
 
 
-def measure(participants: int, url: str) -> dict[str, Any]:
+def measure(participants: int, url: str, group: int = 4) -> dict[str, Any]:
     engine = make_engine(url)
     with session_scope(make_sessionmaker(engine)) as session:
         seed_demo(session)
     try:
-        return asyncio.run(_measure(participants, LaneDatabase(engine)))
+        return asyncio.run(_measure(participants, LaneDatabase(engine), group))
     finally:
         engine.dispose()
 
 
-async def _measure(participants: int, database: LaneDatabase) -> dict[str, Any]:
+async def _measure(participants: int, database: LaneDatabase, group: int) -> dict[str, Any]:
     # One unit of work at a time: the lane keeps reusing its one connection, whose backend's
     # CPU is read around each unit.
     try:
@@ -107,6 +107,38 @@ async def _measure(participants: int, database: LaneDatabase) -> dict[str, Any]:
                 app_cpu = dict.fromkeys(cpu, 0.0)
                 count = dict.fromkeys(count, 0)
         seconds = time.perf_counter() - started
+        # Answers in groups (LaneDatabase.store_answer under concurrency): ``group`` sessions
+        # signed up, then their answers to each trial position in one unit of work.
+        grouped_cpu = grouped_app_cpu = 0.0
+        grouped_answers = 0
+        for _ in range(participants // group if group > 1 else 0):
+            views = []
+            for _ in range(group):
+                sign_up = sessions.SignUp(platform="direct", user_agent="pg_unit_costs")
+                views.append(await database.run(
+                    lambda c, s=sign_up: lane_cases.try_sign_up(c, DEMO_SLUG, s, utcnow()),
+                    write=True,
+                ))
+            for position in range(max(len(view.trials) for view in views)):
+                requests = [
+                    lane_cases.AnswerRequest(view.token or "", view.trials[position].id,
+                                             sessions.AnswerIn(ratings={
+                                                 item["name"]: 3
+                                                 for item in view.trials[position].items
+                                             }, watched_ms=5000), utcnow())
+                    for view in views if position < len(view.trials)
+                ]
+                before = process_cpu_seconds(pid)
+                app_before = time.thread_time()
+                outcomes = await database.run(
+                    lambda c, r=requests: lane_cases.try_store_new_answers(c, r),
+                    write=True, one_write=True,
+                )
+                grouped_app_cpu += time.thread_time() - app_before
+                grouped_cpu += process_cpu_seconds(pid) - before
+                grouped_answers += len(requests)
+                if outcomes is None or None in outcomes:
+                    raise RuntimeError("the lane handed a grouped answer on")
     finally:
         await database.aclose()
     measured = participants - 1
@@ -118,6 +150,9 @@ async def _measure(participants: int, database: LaneDatabase) -> dict[str, Any]:
         "answers_per_participant": count["answer"] / measured,
         "backend_cpu_ms_per_unit": per_unit,
         "app_cpu_ms_per_unit": {k: 1000.0 * app_cpu[k] / count[k] for k in app_cpu if count[k]},
+        "answers_per_group": group,
+        "grouped_answer_backend_cpu_ms": 1000.0 * grouped_cpu / max(grouped_answers, 1),
+        "grouped_answer_app_cpu_ms": 1000.0 * grouped_app_cpu / max(grouped_answers, 1),
         "backend_cpu_ms_per_participant": 1000.0 * per_participant,
         "select_1_baseline_ms": per_unit["select_1"],
         "participant_in_select_1_units": 1000.0 * per_participant / per_unit["select_1"],
@@ -130,18 +165,24 @@ async def _measure(participants: int, database: LaneDatabase) -> dict[str, Any]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--participants", type=int, default=401, help="the first is a warm-up")
+    parser.add_argument("--group", type=int, default=4,
+                        help="answers per group in the grouped-answers phase (1: skip it)")
     args = parser.parse_args()
     if args.participants < 2:
         parser.error("--participants must be at least 2 (the first one warms up)")
     with scratch_database("demeanor_pg_unit_costs") as libpq_url:
         url = sqlalchemy_url(libpq_url)
         migrate(url)
-        figures = measure(args.participants, url)
+        figures = measure(args.participants, url, args.group)
     units = figures["backend_cpu_ms_per_unit"]
     print(f"PostgreSQL backend CPU, {figures['participants']} participants in process (no HTTP):")
     app = figures["app_cpu_ms_per_unit"]
     for kind in ("sign_up", "answer", "complete", "select_1"):
         print(f"  {kind:9s} {units[kind]:.3f} ms   (this process: {app[kind]:.3f} ms)")
+    if figures["answers_per_group"] > 1:
+        print(f"  answer in groups of {figures['answers_per_group']}: "
+              f"{figures['grouped_answer_backend_cpu_ms']:.3f} ms per answer   (this process: "
+              f"{figures['grouped_answer_app_cpu_ms']:.3f} ms)")
     print(
         f"  per participant {figures['backend_cpu_ms_per_participant']:.2f} ms "
         f"({figures['answers_per_participant']:.1f} answers) = "

@@ -140,12 +140,17 @@ class AwaitingConnection:
 async def connect_awaiting(
     engine: Engine, *, lock_timeout: str, setup: Sequence[str] = ()
 ) -> AwaitingConnection:
-    """A new asyncpg connection to ``engine``'s database, with ``lock_timeout``, on which the
-    ``setup`` statements (e.g. the caller's functions in ``pg_temp``) have run."""
+    """A new asyncpg connection to ``engine``'s database, with ``lock_timeout`` and generic
+    plans, on which the ``setup`` statements (e.g. the caller's functions in ``pg_temp``) have
+    run."""
     url = engine.url.set(drivername="postgresql")
     raw = await asyncpg.connect(
         url.render_as_string(hide_password=False),
-        server_settings={"lock_timeout": lock_timeout},
+        # Generic plans: the lane's statements are key lookups whose best plan does not depend
+        # on the values, and a statement taking arrays (a group of answers) was planned anew at
+        # every execution otherwise, which cost the database more than running it
+        # (BENCHMARKS.md).
+        server_settings={"lock_timeout": lock_timeout, "plan_cache_mode": "force_generic_plan"},
     )
     try:
         for statement in setup:

@@ -39,7 +39,14 @@ from service.errors import Unprocessable
 from service.studies import sessions
 from service.studies.tokens import hash_token, new_token
 
-__all__ = ["try_complete", "try_sign_up", "try_sign_ups", "try_store_new_answer"]
+__all__ = [
+    "AnswerRequest",
+    "try_complete",
+    "try_sign_up",
+    "try_sign_ups",
+    "try_store_new_answer",
+    "try_store_new_answers",
+]
 
 _IN_PROGRESS = ParticipantStatus.IN_PROGRESS.value
 
@@ -124,6 +131,17 @@ def try_sign_ups(
     return views
 
 
+@dataclass(frozen=True)
+class AnswerRequest:
+    """An answer the lane was sent: to trial ``trial_id`` of the session of ``token``,
+    received at ``now``."""
+
+    token: str
+    trial_id: int
+    answer_in: sessions.AnswerIn
+    now: datetime
+
+
 def try_store_new_answer(
     connection: lane_repo.LaneConnection, token: str, trial_id: int, answer_in: sessions.AnswerIn,
     now: datetime,
@@ -131,27 +149,51 @@ def try_store_new_answer(
     """Store a first answer to ``trial_id`` and return its outcome, or None (nothing to keep:
     an unknown token or trial, invalid ratings, a session that may not answer, an answered
     trial; the reference path tells which)."""
-    if len(token) not in sessions.TOKEN_LENGTHS or answer_in.watched_ms < 0:
-        return None
-    token_hash = hash_token(token)
-    session = _session(connection, token_hash)
-    if session is None or trial_id not in session.trials:
+    return try_store_new_answers(connection, [AnswerRequest(token, trial_id, answer_in, now)])[0]
+
+
+def try_store_new_answers(
+    connection: lane_repo.LaneConnection, requests: list[AnswerRequest]
+) -> list[sessions.AnswerOutcome | None]:
+    """``try_store_new_answer`` for each request, each of a different session (tokens
+    distinct): on PostgreSQL the unknown sessions' facts in one statement and the answers in
+    another, whatever their number. None for each request to hand on."""
+    hashes = [hash_token(request.token)
+              if len(request.token) in sessions.TOKEN_LENGTHS else None for request in requests]
+    _learn_sessions(connection, [h for h in hashes if h is not None and h not in _sessions])
+    outcomes: list[sessions.AnswerOutcome | None] = [None] * len(requests)
+    # Per answer to store: its request's index, its session's trial count.
+    planned: list[tuple[int, int]] = []
+    writes: list[tuple[str, dict[str, Any]]] = []
+    for index, (request, token_hash) in enumerate(zip(requests, hashes, strict=True)):
+        session = None if token_hash is None else _sessions.get(token_hash)
+        values = None if session is None else _answer_values(session, request)
+        if token_hash is not None and session is not None and values is not None:
+            planned.append((index, len(session.trials)))
+            writes.append((token_hash, values))
+    stored = lane_repo.store_new_answers(connection, writes) if writes else []
+    for (index, total), answered in zip(planned, stored, strict=True):
+        if answered is not None:
+            request = requests[index]
+            outcomes[index] = sessions.AnswerOutcome(
+                created=True, trial_id=request.trial_id, received_at=request.now,
+                answered=answered, total=total,
+            )
+    return outcomes
+
+
+def _answer_values(session: _Session, request: AnswerRequest) -> dict[str, Any] | None:
+    """The answer's columns, or None when the lane leaves it to the reference (a trial not of
+    this session, invalid ratings or watch time)."""
+    if request.trial_id not in session.trials or request.answer_in.watched_ms < 0:
         return None
     try:
-        ratings = validate_ratings(session.items, answer_in.ratings)
+        ratings = validate_ratings(session.items, request.answer_in.ratings)
     except ValueError:
         return None
-    kind, expected = session.trials[trial_id]
-    values = sessions.answer_values(
-        trial_id, kind, expected, session.participant_id, ratings, answer_in, now
-    )
-    answered = lane_repo.store_new_answer(connection, token_hash, values)
-    if answered is None:
-        return None
-    return sessions.AnswerOutcome(
-        created=True, trial_id=trial_id, received_at=now, answered=answered,
-        total=len(session.trials),
-    )
+    kind, expected = session.trials[request.trial_id]
+    return sessions.answer_values(request.trial_id, kind, expected, session.participant_id,
+                                  ratings, request.answer_in, request.now)
 
 
 @dataclass(frozen=True)
@@ -173,19 +215,19 @@ _sessions: dict[str, _Session] = {}
 _sessions_lock = threading.Lock()  # a test may run event loops in several threads
 
 
-def _session(connection: lane_repo.LaneConnection, token_hash: str) -> _Session | None:
-    found = _sessions.get(token_hash)
-    if found is not None:
-        return found
-    facts = lane_repo.session_facts(connection, token_hash)
-    if facts is None:
-        return None
-    found = _Session(facts.participant_id, _items(facts.items), facts.trials)
+def _learn_sessions(connection: lane_repo.LaneConnection, token_hashes: list[str]) -> None:
+    """Read and keep the facts of the sessions of ``token_hashes`` (unknown tokens stay out)."""
+    if not token_hashes:
+        return
+    learnt = {
+        token_hash: _Session(facts.participant_id, _items(facts.items), facts.trials)
+        for token_hash, facts in lane_repo.sessions_facts(connection, token_hashes).items()
+    }
     with _sessions_lock:
-        if len(_sessions) >= _SESSIONS_MAX:
-            del _sessions[next(iter(_sessions))]
-        _sessions[token_hash] = found
-    return found
+        for token_hash, session in learnt.items():
+            if len(_sessions) >= _SESSIONS_MAX:
+                del _sessions[next(iter(_sessions))]
+            _sessions[token_hash] = session
 
 
 def _forget_session(token_hash: str) -> None:

@@ -47,8 +47,7 @@ import re
 import sqlite3
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
-from datetime import datetime
-from typing import Any, TypeVar, overload
+from typing import Any, Generic, TypeVar, overload
 
 import orjson
 from pydantic import BaseModel, ValidationError
@@ -94,18 +93,38 @@ _PG_LOCK_TIMEOUT = "2s"
 # many such units of a study run at once in a process (``LaneDatabase.sign_up``).
 MAX_GROUPED_SIGN_UPS = 32
 SIGN_UP_GROUPS_IN_FLIGHT = 2
+# PostgreSQL: the same for answers, each of another session (``LaneDatabase.store_answer``).
+MAX_GROUPED_ANSWERS = 64
+ANSWER_GROUPS_IN_FLIGHT = 3
+
+R = TypeVar("R")  # a grouped request
+V = TypeVar("V")  # its result
 
 
 @dataclass(eq=False)
-class _SignUpQueue:
-    """A study's sign-ups in this process waiting for their group, and the tasks running the
-    groups (none when none is waiting)."""
+class _GroupQueue(Generic[R, V]):
+    """Requests of one kind (a study's sign-ups, the answers) in this process waiting for
+    their group, and the tasks running the groups (none when none is waiting)."""
 
     loop: asyncio.AbstractEventLoop
-    waiting: list[tuple[sessions.SignUp, asyncio.Future[sessions.SessionView | None]]] = field(
-        default_factory=list
-    )
+    waiting: list[tuple[R, asyncio.Future[V | None]]] = field(default_factory=list)
     draining: set[asyncio.Task[None]] = field(default_factory=set)
+    # The keys of the requests in the groups under way (``_GroupKind.key``).
+    busy: set[object] = field(default_factory=set)
+
+
+@dataclass(frozen=True)
+class _GroupKind(Generic[R, V]):
+    """How requests of one kind are grouped: at most ``limit`` in a unit of work (in a
+    transaction if ``transaction``), ``in_flight`` such units at once, no two with the same
+    ``key`` under way at once (None: no such rule), and ``work``, a group's unit of work (a
+    result per request, or None for all of them)."""
+
+    limit: int
+    in_flight: int
+    transaction: bool
+    key: Callable[[R], object] | None
+    work: Callable[[LaneConnection, list[R]], list[V | None] | None]
 
 
 @dataclass(eq=False)
@@ -152,14 +171,16 @@ class LaneDatabase:
         self._slots_loop: asyncio.AbstractEventLoop | None = None
         self._closing: set[asyncio.Task[None]] = set()
         self._batch: _SqliteBatch | None = None
-        # PostgreSQL: per study slug, the sign-ups waiting for its next group (``sign_up``).
-        self._sign_up_queues: dict[str, _SignUpQueue] = {}
+        # PostgreSQL: per group key (a study's sign-ups, the answers), the requests waiting for
+        # its next group (``_grouped``).
+        self._group_queues: dict[tuple[str, str], _GroupQueue[Any, Any]] = {}
         # SQLite: how many batches were committed and how many units of work they carried.
         self.batches_committed = 0
         self.units_committed = 0
-        # PostgreSQL: how many sign-up groups ran and how many sign-ups they carried.
-        self.sign_up_groups = 0
-        self.sign_ups_grouped = 0
+        # PostgreSQL: how many groups of each kind ("sign_up", "answer") ran, and how many
+        # requests they carried.
+        self.groups_run: dict[str, int] = {"sign_up": 0, "answer": 0}
+        self.requests_grouped: dict[str, int] = {"sign_up": 0, "answer": 0}
         self.served: dict[str, int] = dict.fromkeys(_ROUTES, 0)
         self.handed_on: dict[str, int] = dict.fromkeys(_ROUTES, 0)
 
@@ -246,7 +267,8 @@ class LaneDatabase:
 
     @property
     def groups_sign_ups(self) -> bool:
-        """Whether sign-ups go through ``sign_up`` (PostgreSQL) rather than one ``run`` each."""
+        """Whether sign-ups and answers are grouped (``sign_up``, ``store_answer``: PostgreSQL)
+        rather than one unit of work each."""
         return self._awaiting
 
     async def sign_up(self, slug: str, request: sessions.SignUp) -> sessions.SessionView | None:
@@ -262,53 +284,92 @@ class LaneDatabase:
         meanwhile queue here, and the next unit takes up to ``MAX_GROUPED_SIGN_UPS`` of them
         under one lock (``lane_cases.try_sign_ups``), the way group commit serves SQLite's
         writes."""
+
+        def work(
+            connection: LaneConnection, requests: list[sessions.SignUp]
+        ) -> list[sessions.SessionView | None] | None:
+            return lane_cases.try_sign_ups(connection, slug, requests, utcnow())
+
+        kind = _GroupKind(MAX_GROUPED_SIGN_UPS, SIGN_UP_GROUPS_IN_FLIGHT, True, None, work)
+        return await self._grouped(("sign_up", slug), kind, request)
+
+    async def store_answer(
+        self, request: lane_cases.AnswerRequest
+    ) -> sessions.AnswerOutcome | None:
+        """A first answer stored: its outcome, or None to hand it on.
+
+        PostgreSQL: stored together with the answers of other sessions that arrive while this
+        process' answer groups are under way (at most ``ANSWER_GROUPS_IN_FLIGHT`` at once): up
+        to ``MAX_GROUPED_ANSWERS``, one per session, in one statement, which commits them
+        together (``lane_cases.try_store_new_answers``). One statement per answer cost the
+        database a statement's start and a commit's WAL flush each, and the app a round trip
+        and a unit of work, and answers are most of a participant's requests (BENCHMARKS.md).
+        SQLite's answers share their commit through the batch already."""
+        if not self._awaiting:
+            return await self.run(
+                lambda c: lane_cases.try_store_new_answers(c, [request])[0], write=True
+            )
+        kind = _GroupKind(MAX_GROUPED_ANSWERS, ANSWER_GROUPS_IN_FLIGHT, False,
+                          _answer_token, lane_cases.try_store_new_answers)
+        return await self._grouped(("answer", ""), kind, request)
+
+    async def _grouped(
+        self, key: tuple[str, str], kind: _GroupKind[R, V], request: R
+    ) -> V | None:
+        """``request``'s result from the next group of queue ``key`` that takes it (None to
+        hand it on)."""
         loop = asyncio.get_running_loop()
-        queue = self._sign_up_queues.get(slug)
+        queue: _GroupQueue[R, V] | None = self._group_queues.get(key)
         if queue is None or queue.loop is not loop:
-            queue = self._sign_up_queues[slug] = _SignUpQueue(loop)
-        future: asyncio.Future[sessions.SessionView | None] = loop.create_future()
+            queue = self._group_queues[key] = _GroupQueue(loop)
+        future: asyncio.Future[V | None] = loop.create_future()
         queue.waiting.append((request, future))
-        if len(queue.draining) < SIGN_UP_GROUPS_IN_FLIGHT:
-            task = loop.create_task(self._drain_sign_ups(slug, queue))
+        if len(queue.draining) < kind.in_flight:
+            task = loop.create_task(self._drain(key, kind, queue))
             queue.draining.add(task)  # held until done: the loop keeps only weak references
             task.add_done_callback(queue.draining.discard)
         # shield: a request cancelled meanwhile must not cancel its group's unit of work.
         return await asyncio.shield(future)
 
-    async def _drain_sign_ups(self, slug: str, queue: _SignUpQueue) -> None:
-        group: list[tuple[sessions.SignUp, asyncio.Future[sessions.SessionView | None]]] = []
+    async def _drain(
+        self, key: tuple[str, str], kind: _GroupKind[R, V], queue: _GroupQueue[R, V]
+    ) -> None:
+        group: list[tuple[R, asyncio.Future[V | None]]] = []
+        finished = False
         try:
             while queue.waiting:
-                group = queue.waiting[:MAX_GROUPED_SIGN_UPS]
-                del queue.waiting[:MAX_GROUPED_SIGN_UPS]
+                group = _next_group(queue, kind)
+                if not group:  # each waits for a busy key: its group takes it when done
+                    break
                 requests = [request for request, _ in group]
-                now = utcnow()
 
-                def work(
-                    connection: LaneConnection, requests: list[sessions.SignUp] = requests,
-                    now: datetime = now,
-                ) -> list[sessions.SessionView | None] | None:
-                    return lane_cases.try_sign_ups(connection, slug, requests, now)
+                def work(connection: LaneConnection, requests: list[R] = requests) -> Any:
+                    return kind.work(connection, requests)
 
-                views = await self._awaiting_unit(work, True)
-                self.sign_up_groups += 1
-                self.sign_ups_grouped += len(group)
-                for (_, future), view in zip(group, views or [None] * len(group), strict=True):
+                try:
+                    results = await self._awaiting_unit(work, kind.transaction)
+                finally:
+                    if kind.key is not None:
+                        queue.busy.difference_update(kind.key(request) for request in requests)
+                self.groups_run[key[0]] += 1
+                self.requests_grouped[key[0]] += len(group)
+                for (_, future), result in zip(group, results or [None] * len(group),
+                                               strict=True):
                     if not future.done():
-                        future.set_result(view)
+                        future.set_result(result)
+            finished = True
         finally:
-            # Only if this task failed or was cancelled (else all is done and none waits): hand
-            # on its group and whoever waits.
-            for _, future in group + queue.waiting:
-                if not future.done():
-                    future.set_result(None)
-            queue.waiting.clear()
-            # The last one out drops the queue: a slug's queue lives only while it is used (a
+            if not finished:  # this task failed or was cancelled: hand on its group and the rest
+                for _, future in group + queue.waiting:
+                    if not future.done():
+                        future.set_result(None)
+                queue.waiting.clear()
+            # The last one out drops the queue: a key's queue lives only while it is used (a
             # client posting to many made-up slugs must not grow this dict).
             if queue.draining <= {asyncio.current_task()} and (
-                self._sign_up_queues.get(slug) is queue
+                self._group_queues.get(key) is queue
             ):
-                del self._sign_up_queues[slug]
+                del self._group_queues[key]
 
     def _slots_of_this_loop(self) -> asyncio.Semaphore:
         # One semaphore per event loop (a test may run each unit of work in a loop of its own).
@@ -449,13 +510,13 @@ class LaneDatabase:
             _log.debug("closing the lane's broken connection failed", exc_info=True)
 
     async def aclose(self) -> None:
-        """Commit a batch that is due, let the sign-up groups under way finish, close every idle
+        """Commit a batch that is due, let the groups under way finish, close every idle
         connection, and wait for those being closed after an error."""
         if self._batch is not None:  # its commit was due at the loop's next turn: now
             self._commit_batch(self._batch)
-        # PostgreSQL: the sign-up groups under way finish first (they hold connections).
+        # PostgreSQL: the groups under way finish first (they hold connections).
         loop = asyncio.get_running_loop()
-        draining = [task for queue in self._sign_up_queues.values() if queue.loop is loop
+        draining = [task for queue in self._group_queues.values() if queue.loop is loop
                     for task in queue.draining]
         if draining:
             await asyncio.gather(*draining, return_exceptions=True)
@@ -467,6 +528,32 @@ class LaneDatabase:
             await each.aclose()
         if self._closing:
             await asyncio.gather(*self._closing)
+
+
+def _next_group(queue: _GroupQueue[R, V], kind: _GroupKind[R, V]) -> list[
+    tuple[R, asyncio.Future[V | None]]
+]:
+    """Take the next group off ``queue``: the oldest waiting requests, up to the limit, none
+    with the key of one taken before it or under way (those wait for a later group, in their
+    order); the group's keys are marked busy until ``_drain`` has its results."""
+    if kind.key is None:
+        group = queue.waiting[:kind.limit]
+        del queue.waiting[:kind.limit]
+        return group
+    group, left = [], []
+    for entry in queue.waiting:
+        key = kind.key(entry[0])
+        if len(group) < kind.limit and key not in queue.busy:
+            queue.busy.add(key)
+            group.append(entry)
+        else:
+            left.append(entry)
+    queue.waiting[:] = left
+    return group
+
+
+def _answer_token(request: lane_cases.AnswerRequest) -> object:
+    return request.token
 
 
 def _finish_unit(
@@ -588,9 +675,8 @@ class ParticipantLane:
             client_shown_at=parsed.client_shown_at,
             client_answered_at=parsed.client_answered_at,
         )
-        outcome = await database.run(
-            lambda c: lane_cases.try_store_new_answer(c, token, trial_id, answer_in, utcnow()),
-            write=True, one_write=True,
+        outcome = await database.store_answer(
+            lane_cases.AnswerRequest(token, trial_id, answer_in, utcnow())
         )
         if outcome is None:
             return None
@@ -705,3 +791,4 @@ def _lane_database(scope: Scope) -> LaneDatabase | None:
 
 def _text(value: bytes | None) -> str | None:
     return None if value is None else value.decode("latin-1")
+

@@ -10,6 +10,7 @@ lock hands the request on instead of blocking the event loop.
 from __future__ import annotations
 
 import asyncio
+import json
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -843,11 +844,156 @@ def test_concurrent_sign_ups_of_a_process_share_units_of_work_on_postgres(
     served = [view for k, view in enumerate(views) if k != 17]
     assert all(view is not None and view.token for view in served), served
     # The twelve that came while the first group ran went together into the second.
-    assert (database.sign_up_groups, database.sign_ups_grouped) == (2, 24)
+    assert (database.groups_run["sign_up"], database.requests_grouped["sign_up"]) == (2, 24)
     with app_state.sessionmaker() as db:
         workers = db.scalars(select(Participant.worker_id).join(Study).where(
             Study.slug == slug)).all()
     counts = _allocation_counts(app_state, slug)
     assert sorted(workers) == sorted(f"G{k}" for k in range(24))  # the cancelled one too
     assert max(counts) - min(counts) <= 1 and sum(counts) == 24 * 3
-    assert database._sign_up_queues == {}  # nothing kept per slug once its sign-ups are done
+    assert database._group_queues == {}  # nothing kept per slug once its sign-ups are done
+
+
+def _answer_request(token: str, trial: dict[str, Any], watched_ms: int = 1500,
+                    ratings: dict[str, int] | None = None) -> Any:
+    from service.studies import lane as lane_cases
+    from service.studies import sessions
+
+    if ratings is None:
+        ratings = AGREE if trial["kind"] == "attention_check" else RATINGS
+    answer_in = sessions.AnswerIn(
+        ratings=dict(ratings), watched_ms=watched_ms, dropped_frames=1,
+        client_shown_at=datetime(2026, 12, 12, 9, 0, tzinfo=UTC),
+        client_answered_at=datetime(2026, 12, 12, 9, 0, 5, tzinfo=UTC),
+    )
+    return lane_cases.AnswerRequest(token, trial["id"], answer_in,
+                                    datetime.now(UTC).replace(microsecond=0))
+
+
+def _sessions_of(lane: TestClient, slug: str, prefix: str, count: int) -> list[Any]:
+    """``count`` new sessions: (token, trials) each."""
+    found = []
+    for k in range(count):
+        token = _sign_up(lane, slug, f"{prefix}{k}").json()["token"]
+        found.append((token, lane.get(f"/api/v1/sessions/{token}").json()["trials"]))
+    return found
+
+
+@pytest.mark.only_database("postgres")
+def test_concurrent_answers_of_a_process_share_one_statement_on_postgres(
+    lane: TestClient, slug: str
+) -> None:
+    """PostgreSQL: answers that arrive while the process' answer groups are under way wait for
+    the next group and are stored by one statement; two answers of one session are never under
+    way at once (the second waits for the first one's group to end). Every answer is stored
+    once, with the columns the single-answer path writes, and each outcome is its own
+    request's (trial, count)."""
+    from service.web.participant_lane import ANSWER_GROUPS_IN_FLIGHT, LaneDatabase
+
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    database = LaneDatabase(app_state.engine)
+    assert database.groups_sign_ups
+    people = _sessions_of(lane, slug, "GA", 10)
+    # Each session's first trial, then the first session's second trial: queued behind its
+    # first answer, so it goes into a later group.
+    requests = [_answer_request(token, trials[0]) for token, trials in people]
+    requests.append(_answer_request(people[0][0], people[0][1][1]))
+
+    async def scenario() -> list[Any]:
+        try:
+            tasks = [asyncio.ensure_future(database.store_answer(r)) for r in requests]
+            return list(await asyncio.gather(*tasks))
+        finally:
+            await database.aclose()
+
+    outcomes = asyncio.run(scenario())
+    assert [o.trial_id for o in outcomes] == [r.trial_id for r in requests]
+    assert [o.answered for o in outcomes] == [1] * 10 + [2]
+    assert all(o.received_at == r.now for o, r in zip(outcomes, requests, strict=True))
+    # All eleven were waiting when the first group started: it took the ten sessions, and the
+    # first session's second answer waited for it (the other groups' tasks found only that
+    # one, busy, and ended) and went alone into the next.
+    assert ANSWER_GROUPS_IN_FLIGHT > 1
+    assert (database.groups_run["answer"], database.requests_grouped["answer"]) == (2, 11)
+    assert database._group_queues == {}
+    with app_state.sessionmaker() as db:
+        stored = {a.trial_id: a for a in db.scalars(select(Answer).where(
+            Answer.trial_id.in_([r.trial_id for r in requests]))).all()}
+        raw = dict(db.execute(text("SELECT trial_id, CAST(ratings AS TEXT) FROM answer")).all())
+        active = dict(db.execute(select(Participant.worker_id, Participant.last_active_at)).all())
+    assert sorted(stored) == sorted(r.trial_id for r in requests)
+    for request in requests:
+        answer = stored[request.trial_id]
+        expected = RATINGS if answer.attention_passed is None else AGREE
+        assert (answer.ratings, answer.watched_ms, answer.dropped_frames) == (expected, 1500, 1)
+        assert raw[request.trial_id] == json.dumps(expected)  # the single path's text
+        assert answer.client_shown_at == request.answer_in.client_shown_at
+        assert answer.client_answered_at == request.answer_in.client_answered_at
+        assert answer.received_at == request.now
+    assert active["GA1"] == requests[1].now
+
+
+@pytest.mark.only_database("postgres")
+def test_a_group_of_answers_stores_each_one_the_single_path_would(
+    lane: TestClient, slug: str
+) -> None:
+    """PostgreSQL: in one group, the answers the single-answer statement would not store are
+    handed on (None) and the others are stored: an unknown token, a trial of another session,
+    ratings out of range, an answered trial, a session abandoned and a token revoked after the
+    lane learnt them. A group whose statement fails hands every one of its answers on, having
+    stored none."""
+    from service.studies import lane as lane_cases
+    from service.studies.sessions import MAX_LIVE_TOKENS
+    from service.web.participant_lane import LaneDatabase
+
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    people = _sessions_of(lane, slug, "GB", 8)
+    for token, trials in people[5:]:  # the lane learns these sessions, then they change
+        assert _answer(lane, token, trials[0]).status_code == 201
+    with session_scope(app_state.sessionmaker) as db:
+        db.execute(update(Participant).where(Participant.worker_id == "GB5")
+                   .values(status="abandoned"))
+    for _ in range(MAX_LIVE_TOKENS):  # revokes GB6's first token
+        assert _sign_up(lane, slug, "GB6").json()["resumed"] is True
+    requests = [
+        _answer_request(people[0][0], people[0][1][0]),                 # stored
+        _answer_request("x" * len(people[1][0]), people[1][1][0]),      # unknown token
+        _answer_request(people[1][0], people[2][1][0]),                 # another's trial
+        _answer_request(people[2][0], people[2][1][0], ratings=dict.fromkeys(RATINGS, 9)),
+        _answer_request(people[3][0], people[3][1][0]),                 # stored
+        _answer_request(people[7][0], people[7][1][0]),                 # answered already
+        _answer_request(people[5][0], people[5][1][1]),                 # abandoned
+        _answer_request(people[6][0], people[6][1][1]),                 # token revoked
+        _answer_request(people[4][0], people[4][1][0]),                 # stored
+    ]
+
+    def group(work_requests: list[Any]) -> Any:
+        database = LaneDatabase(app_state.engine)
+
+        async def scenario() -> Any:
+            try:
+                return await database.run(
+                    lambda c: lane_cases.try_store_new_answers(c, work_requests),
+                    write=True, one_write=True)
+            finally:
+                await database.aclose()
+
+        return asyncio.run(scenario())
+
+    def stored() -> set[int]:
+        with app_state.sessionmaker() as db:
+            return set(db.scalars(select(Answer.trial_id).join(Participant).where(
+                Participant.worker_id.like("GB%"))).all())
+
+    outcomes = group(requests)
+    assert [o is not None for o in outcomes] == [True, False, False, False, True, False,
+                                                 False, False, True]
+    expected = {people[k][1][0]["id"] for k in (0, 3, 4, 5, 6, 7)}  # three answered before
+    assert stored() == expected
+
+    # One answer the statement cannot take (watched_ms beyond an INTEGER): it fails as a
+    # whole, and nothing of it is kept.
+    failing = [_answer_request(people[1][0], people[1][1][0]),
+               _answer_request(people[2][0], people[2][1][0], watched_ms=2**40)]
+    assert group(failing) is None
+    assert stored() == expected

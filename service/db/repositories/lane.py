@@ -52,9 +52,11 @@ __all__ = [
     "mark_completed",
     "session_facts",
     "session_stimuli",
+    "sessions_facts",
     "sign_up_facts",
     "stimulus_cache_key",
     "store_new_answer",
+    "store_new_answers",
     "study_for_sign_up",
 ]
 
@@ -70,13 +72,17 @@ LaneConnection = Connection | AwaitingConnection
 # token still valid: a resume revokes older ones; the session in progress; the study running)
 # in its writing statement.
 _SESSION_FACTS = """
-SELECT p.id, {items_text},
+SELECT k.token_hash, p.id, {items_text},
        (SELECT {trials_json} FROM trial t WHERE t.participant_id = p.id)
 FROM session_token k
 JOIN participant p ON p.id = k.participant_id
 JOIN study s ON s.id = p.study_id
 WHERE k.token_hash = :token_hash
 """
+# PostgreSQL: the facts of several sessions (a group of answers) in one round trip.
+_SESSIONS_FACTS = _SESSION_FACTS.replace(
+    "k.token_hash = :token_hash", "k.token_hash = ANY(CAST(:token_hashes AS TEXT[]))"
+)
 _RUNNING = ", ".join(f"'{status}'" for status in RUNNING_STATUSES)
 # The reference path's order (service.studies.sessions.submit_answer): the participant's
 # activity first, then the answer; the same lock order on PostgreSQL.
@@ -112,6 +118,48 @@ WITH touched AS ({_TOUCH_RUNNING_SESSION}), inserted AS (
     RETURNING id
 )
 SELECT (SELECT count(*) FROM inserted), ({_COUNT_ANSWERS})
+"""
+# PostgreSQL: a group of answers, each of another session (``store_new_answers``), the same way
+# in one statement: one round trip and one commit for all. It costs the database about 40 % more
+# than ``_STORE_ANSWER`` for a single answer (``benchmarks/pg_unit_costs.py``), which is
+# therefore kept for a group of one. Per answer,
+# the update runs first and locks its participant's row; the insert reads its result, so a
+# session completed, abandoned or revoked meanwhile gets no answer. The insert joins the update's
+# output by trial, so only the answer whose check passed can be inserted. The count reads the
+# statement's snapshot, from before the insert.
+_ANSWER_ARRAYS = (
+    ("trial_id", "INTEGER"), ("participant_id", "INTEGER"), ("token_hash", "TEXT"),
+    ("ratings", "TEXT"), ("watched_ms", "INTEGER"), ("dropped_frames", "INTEGER"),
+    ("client_shown_at", "TIMESTAMPTZ"), ("client_answered_at", "TIMESTAMPTZ"),
+    ("attention_passed", "BOOLEAN"), ("received_at", "TIMESTAMPTZ"),
+)
+_UNNEST_ANSWERS = ", ".join(f"CAST(:{name}s AS {kind}[])" for name, kind in _ANSWER_ARRAYS)
+_STORE_ANSWERS = f"""
+WITH incoming AS (
+    SELECT * FROM unnest({_UNNEST_ANSWERS})
+        WITH ORDINALITY AS i({", ".join(name for name, _ in _ANSWER_ARRAYS)}, n)
+), touched AS (
+    UPDATE participant SET last_active_at = i.received_at
+    FROM incoming i
+    WHERE participant.id = i.participant_id AND participant.status = 'in_progress'
+      AND EXISTS (SELECT 1 FROM session_token k
+                  WHERE k.token_hash = i.token_hash AND k.participant_id = i.participant_id)
+      AND EXISTS (SELECT 1 FROM study WHERE study.id = participant.study_id
+                                        AND study.status IN ({_RUNNING}))
+    RETURNING i.trial_id
+), inserted AS (
+    INSERT INTO {_ANSWER_COLUMNS}
+    SELECT i.trial_id, i.participant_id, CAST(i.ratings AS JSON), i.watched_ms,
+           i.dropped_frames, i.client_shown_at, i.client_answered_at, i.attention_passed,
+           i.received_at
+    FROM incoming i JOIN touched USING (trial_id)
+    ON CONFLICT (trial_id) DO NOTHING
+    RETURNING trial_id
+)
+SELECT i.trial_id IN (SELECT trial_id FROM inserted),
+       (SELECT count(*) FROM answer a WHERE a.participant_id = i.participant_id)
+FROM incoming i
+ORDER BY i.n
 """
 _STIMULUS_KEY = """
 SELECT s.status, s.slug, s.created_at, m.gait_id
@@ -374,15 +422,28 @@ class SessionFacts:
 
 def session_facts(connection: LaneConnection, token_hash: str) -> SessionFacts | None:
     """The session of token ``token_hash``: its participant, items and trials; None if unknown."""
-    row = _execute(connection, _SESSION_FACTS, {"token_hash": token_hash}).fetchone()
-    if row is None:
-        return None
-    return SessionFacts(
-        participant_id=int(row[0]),
-        items=str(row[1]),
-        trials={int(trial_id): (str(kind), expected)
-                for trial_id, kind, expected in _json(row[2]) or []},
-    )
+    return sessions_facts(connection, [token_hash]).get(token_hash)
+
+
+def sessions_facts(
+    connection: LaneConnection, token_hashes: list[str]
+) -> dict[str, SessionFacts]:
+    """The sessions of tokens ``token_hashes`` that exist, by token hash: one statement on
+    PostgreSQL, one per token on SQLite."""
+    if connection.dialect.name == "postgresql":
+        rows = _execute(connection, _SESSIONS_FACTS, {"token_hashes": token_hashes}).fetchall()
+    else:
+        rows = [row for token_hash in token_hashes if (row := _execute(
+            connection, _SESSION_FACTS, {"token_hash": token_hash}).fetchone()) is not None]
+    return {
+        str(token_hash): SessionFacts(
+            participant_id=int(participant_id),
+            items=str(items),
+            trials={int(trial_id): (str(kind), expected)
+                    for trial_id, kind, expected in _json(trials) or []},
+        )
+        for token_hash, participant_id, items, trials in rows
+    }
 
 
 def store_new_answer(
@@ -397,19 +458,35 @@ def store_new_answer(
     a dict, datetimes aware). When None is returned, at most the participant's
     ``last_active_at`` was written, which the reference path that then answers writes too.
     """
-    now = _bind_datetime(connection, values["received_at"])
-    params = {
+    return store_new_answers(connection, [(token_hash, values)])[0]
+
+
+def store_new_answers(
+    connection: LaneConnection, answers: list[tuple[str, dict[str, Any]]]
+) -> list[int | None]:
+    """``store_new_answer`` for each ``(token_hash, values)``, each of a different session:
+    one statement on PostgreSQL (``_STORE_ANSWERS``), three per answer on SQLite."""
+    params = [{
         **values,
         "token_hash": token_hash,
         # json.dumps is what SQLAlchemy's JSON type writes on both databases: the same text.
         "ratings": json.dumps(values["ratings"]),
         "client_shown_at": _bind_datetime(connection, values["client_shown_at"]),
         "client_answered_at": _bind_datetime(connection, values["client_answered_at"]),
-        "received_at": now,
-    }
+        "received_at": _bind_datetime(connection, values["received_at"]),
+    } for token_hash, values in answers]
     if connection.dialect.name == "postgresql":
-        inserted, answered_before = _execute(connection, _STORE_ANSWER, params).fetchone()
-        return int(answered_before) + 1 if inserted else None
+        if len(params) == 1:
+            rows = _execute(connection, _STORE_ANSWER, params[0]).fetchall()
+        else:
+            columns = {f"{name}s": [answer[name] for answer in params]
+                       for name, _ in _ANSWER_ARRAYS}
+            rows = _execute(connection, _STORE_ANSWERS, columns).fetchall()
+        return [int(before) + 1 if inserted else None for inserted, before in rows]
+    return [_store_new_answer_sqlite(connection, answer) for answer in params]
+
+
+def _store_new_answer_sqlite(connection: LaneConnection, params: dict[str, Any]) -> int | None:
     if _execute(connection, _TOUCH_RUNNING_SESSION, params).fetchone() is None:
         return None
     if _execute(connection, _INSERT_ANSWER, params).fetchone() is None:
