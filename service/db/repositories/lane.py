@@ -120,13 +120,14 @@ WITH touched AS ({_TOUCH_RUNNING_SESSION}), inserted AS (
 SELECT (SELECT count(*) FROM inserted), ({_COUNT_ANSWERS})
 """
 # PostgreSQL: a group of answers, each of another session (``store_new_answers``), the same way
-# in one statement: one round trip and one commit for all. It costs the database about 40 % more
-# than ``_STORE_ANSWER`` for a single answer (``benchmarks/pg_unit_costs.py``), which is
-# therefore kept for a group of one. Per answer,
-# the update runs first and locks its participant's row; the insert reads its result, so a
-# session completed, abandoned or revoked meanwhile gets no answer. The insert joins the update's
-# output by trial, so only the answer whose check passed can be inserted. The count reads the
-# statement's snapshot, from before the insert.
+# in one statement: one round trip and one commit for all. For a single answer it costs the
+# database about 40 % more than ``_STORE_ANSWER`` (``benchmarks/pg_unit_costs.py``), which is
+# therefore kept for a group of one. Per answer, the update runs first and locks its
+# participant's row; the insert reads its result, so a session completed, abandoned or revoked
+# meanwhile gets no answer. The insert joins the update's output by trial, so only an answer
+# whose own check passed can be inserted (an update touches a row once, whichever of two answers
+# of one participant it joined). The count reads the statement's snapshot, from before the
+# insert.
 _ANSWER_ARRAYS = (
     ("trial_id", "INTEGER"), ("participant_id", "INTEGER"), ("token_hash", "TEXT"),
     ("ratings", "TEXT"), ("watched_ms", "INTEGER"), ("dropped_frames", "INTEGER"),
