@@ -791,4 +791,3 @@ def _lane_database(scope: Scope) -> LaneDatabase | None:
 
 def _text(value: bytes | None) -> str | None:
     return None if value is None else value.decode("latin-1")
-
