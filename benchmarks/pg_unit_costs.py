@@ -88,14 +88,9 @@ async def _measure(participants: int, database: LaneDatabase, group: int) -> dic
             )
             token = view.token or ""
             for trial in view.trials:
-                answer = sessions.AnswerIn(
-                    ratings={item["name"]: 3 for item in trial.items}, watched_ms=5000
-                )
+                request = _answer_request(token, trial)
                 await unit(
-                    "answer",
-                    lambda c, k=token, t=trial.id, a=answer: lane_cases.try_store_new_answer(
-                        c, k, t, a, utcnow()
-                    ),
+                    "answer", lambda c, r=request: lane_cases.try_store_new_answers(c, [r])[0]
                 )
             await unit("complete", lambda c, k=token: lane_cases.try_complete(c, k, utcnow()))
             # The baseline, interleaved so that it sees the same machine.
@@ -120,14 +115,8 @@ async def _measure(participants: int, database: LaneDatabase, group: int) -> dic
                     write=True,
                 ))
             for position in range(max(len(view.trials) for view in views)):
-                requests = [
-                    lane_cases.AnswerRequest(view.token or "", view.trials[position].id,
-                                             sessions.AnswerIn(ratings={
-                                                 item["name"]: 3
-                                                 for item in view.trials[position].items
-                                             }, watched_ms=5000), utcnow())
-                    for view in views if position < len(view.trials)
-                ]
+                requests = [_answer_request(view.token or "", view.trials[position])
+                            for view in views if position < len(view.trials)]
                 before = process_cpu_seconds(pid)
                 app_before = time.thread_time()
                 outcomes = await database.run(
@@ -160,6 +149,12 @@ async def _measure(participants: int, database: LaneDatabase, group: int) -> dic
         "target_participants_per_s": PSITURK_PER_S * TARGET_FACTOR,
         "seconds": seconds,
     }
+
+
+def _answer_request(token: str, trial: Any) -> lane_cases.AnswerRequest:
+    """An answer of 3 to every item of ``trial``, as received now."""
+    answer = sessions.AnswerIn(ratings={item["name"]: 3 for item in trial.items}, watched_ms=5000)
+    return lane_cases.AnswerRequest(token, trial.id, answer, utcnow())
 
 
 def main() -> int:

@@ -44,7 +44,6 @@ __all__ = [
     "try_complete",
     "try_sign_up",
     "try_sign_ups",
-    "try_store_new_answer",
     "try_store_new_answers",
 ]
 
@@ -142,22 +141,14 @@ class AnswerRequest:
     now: datetime
 
 
-def try_store_new_answer(
-    connection: lane_repo.LaneConnection, token: str, trial_id: int, answer_in: sessions.AnswerIn,
-    now: datetime,
-) -> sessions.AnswerOutcome | None:
-    """Store a first answer to ``trial_id`` and return its outcome, or None (nothing to keep:
-    an unknown token or trial, invalid ratings, a session that may not answer, an answered
-    trial; the reference path tells which)."""
-    return try_store_new_answers(connection, [AnswerRequest(token, trial_id, answer_in, now)])[0]
-
-
 def try_store_new_answers(
     connection: lane_repo.LaneConnection, requests: list[AnswerRequest]
 ) -> list[sessions.AnswerOutcome | None]:
-    """``try_store_new_answer`` for each request, each of a different session (tokens
+    """Store each request's first answer to its trial, each of a different session (tokens
     distinct): on PostgreSQL the unknown sessions' facts in one statement and the answers in
-    another, whatever their number. None for each request to hand on."""
+    another, whatever their number. Per request its outcome, or None (nothing to keep: an
+    unknown token or trial, invalid ratings, a session that may not answer, an answered trial;
+    the reference path tells which)."""
     hashes = [hash_token(request.token)
               if len(request.token) in sessions.TOKEN_LENGTHS else None for request in requests]
     _learn_sessions(connection, [h for h in hashes if h is not None and h not in _sessions])

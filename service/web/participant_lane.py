@@ -309,9 +309,7 @@ class LaneDatabase:
             return await self.run(
                 lambda c: lane_cases.try_store_new_answers(c, [request])[0], write=True
             )
-        kind = _GroupKind(MAX_GROUPED_ANSWERS, ANSWER_GROUPS_IN_FLIGHT, False,
-                          _answer_token, lane_cases.try_store_new_answers)
-        return await self._grouped(("answer", ""), kind, request)
+        return await self._grouped(("answer", ""), _ANSWER_GROUPS, request)
 
     async def _grouped(
         self, key: tuple[str, str], kind: _GroupKind[R, V], request: R
@@ -554,6 +552,10 @@ def _next_group(queue: _GroupQueue[R, V], kind: _GroupKind[R, V]) -> list[
 
 def _answer_token(request: lane_cases.AnswerRequest) -> object:
     return request.token
+
+
+_ANSWER_GROUPS = _GroupKind(MAX_GROUPED_ANSWERS, ANSWER_GROUPS_IN_FLIGHT, False, _answer_token,
+                            lane_cases.try_store_new_answers)
 
 
 def _finish_unit(

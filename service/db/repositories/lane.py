@@ -50,7 +50,6 @@ __all__ = [
     "add_participants",
     "completion_context",
     "mark_completed",
-    "session_facts",
     "session_stimuli",
     "sessions_facts",
     "sign_up_facts",
@@ -419,11 +418,6 @@ class SessionFacts:
     items: str
     # Trial id -> (kind, expected answer of an attention check, else None).
     trials: dict[int, tuple[str, dict[str, Any] | None]]
-
-
-def session_facts(connection: LaneConnection, token_hash: str) -> SessionFacts | None:
-    """The session of token ``token_hash``: its participant, items and trials; None if unknown."""
-    return sessions_facts(connection, [token_hash]).get(token_hash)
 
 
 def sessions_facts(
