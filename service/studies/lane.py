@@ -32,7 +32,7 @@ import orjson
 
 from service.core.study.assignment import allocate
 from service.core.study.design import Item, items_from_json, validate_ratings
-from service.db.models.study import RUNNING_STATUSES, ParticipantStatus, StudyStatus
+from service.db.models.study import ParticipantStatus, StudyStatus
 from service.db.repositories import lane as lane_repo
 from service.db.repositories.assignment import dataset_states_from, seeded_rng
 from service.errors import Unprocessable
@@ -117,7 +117,18 @@ def try_sign_ups(
         planned.append((index, token))
     written = lane_repo.add_participants(connection, newcomers, now)
     names = {id_: name for id_, name, _ in facts.datasets}
-    for (index, token), newcomer, trial_ids in zip(planned, newcomers, written, strict=True):
+    items = _items(study.items_text)
+    learnt: dict[str, _Session] = {}
+    for (index, token), newcomer, (participant_id, trial_ids) in zip(
+        planned, newcomers, written, strict=True
+    ):
+        # The new session's facts, kept for its answers to this process: the first one then
+        # needs no statement to read them. Kept before the commit; should it fail, nobody
+        # holds the token, and every answer's own statement checks its token anyway.
+        learnt[newcomer.token_hash] = _Session(participant_id, items, {
+            trial_id: (row["kind"], row.get("attention_expected"))
+            for trial_id, row in zip(trial_ids, newcomer.trials, strict=True)
+        })
         new_trials = [
             sessions.NewTrial(trial_id, position, row["kind"], row["stimulus_id"],
                               row.get("attention_instruction"))
@@ -127,6 +138,7 @@ def try_sign_ups(
         ]
         dataset_name = names[newcomer.participant["dataset_id"]]
         views[index] = sessions.new_session_view(study, dataset_name, new_trials, token=token)
+    _keep_sessions(learnt)
     return views
 
 
@@ -197,8 +209,8 @@ class _Session:
     trials: dict[int, tuple[str, dict[str, Any] | None]]
 
 
-# Token hash -> the session's facts, for every session this process has answered for: its
-# later answers then cost one statement (on PostgreSQL one round trip) instead of two. Nothing
+# Token hash -> the session's facts, for every session this process has signed up or answered
+# for: its answers then cost one statement (on PostgreSQL one round trip) instead of two. Nothing
 # in them can change; what can (a revoked token, the session's or the study's status) every
 # answer's own statement checks. The oldest go first when full; a completion removes its own.
 _SESSIONS_MAX = 10_000
@@ -210,10 +222,13 @@ def _learn_sessions(connection: lane_repo.LaneConnection, token_hashes: list[str
     """Read and keep the facts of the sessions of ``token_hashes`` (unknown tokens stay out)."""
     if not token_hashes:
         return
-    learnt = {
+    _keep_sessions({
         token_hash: _Session(facts.participant_id, _items(facts.items), facts.trials)
         for token_hash, facts in lane_repo.sessions_facts(connection, token_hashes).items()
-    }
+    })
+
+
+def _keep_sessions(learnt: dict[str, _Session]) -> None:
     with _sessions_lock:
         for token_hash, session in learnt.items():
             if len(_sessions) >= _SESSIONS_MAX:
@@ -249,15 +264,10 @@ def try_complete(
     if len(token) not in sessions.TOKEN_LENGTHS:
         return None
     token_hash = hash_token(token)
-    context = lane_repo.completion_context(connection, token_hash)
-    if (
-        context is None
-        or context.participant_status != _IN_PROGRESS
-        or context.study_status not in RUNNING_STATUSES
-        or context.answered < context.total
-    ):
+    found = lane_repo.complete_session(connection, token_hash, now)
+    if found is None:
         return None
-    marked = lane_repo.mark_completed(connection, context.participant_id, now)
+    context, marked = found
     _forget_session(token_hash)  # no more answers (if the commit fails, a miss reads it again)
     details: dict[str, Any] = {
         "platform": context.platform,

@@ -513,6 +513,107 @@ def test_a_session_the_lane_knows_stops_answering_when_its_token_or_study_change
     assert stored() == {trials[0]["id"], trials[1]["id"], trials[2]["id"]}
 
 
+def test_a_sign_up_keeps_its_sessions_facts_as_the_database_gives_them(
+    lane: TestClient, slug: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The lane's sign-up keeps the new session's facts for its answers in this process, so
+    its first answer reads none: they must be what the database gives (the participant, the
+    items, each trial's kind and an attention check's expected answer)."""
+    from service.db.repositories import lane as lane_repo
+    from service.studies import lane as lane_cases
+    from service.web.participant_lane import LaneDatabase
+
+    session = _sign_up(lane, slug, "KEPT").json()
+    token_hash = hash_token(session["token"])
+    kept = lane_cases._sessions[token_hash]
+    assert any(expected is not None for _, expected in kept.trials.values())  # a check's
+    lane_cases._forget_session(token_hash)
+    database = LaneDatabase(lane.app.state.engine)  # type: ignore[attr-defined]
+
+    async def read_back() -> Any:
+        try:
+            await database.run(
+                lambda c: lane_cases._learn_sessions(c, [token_hash]) or True, write=False)
+        finally:
+            await database.aclose()
+
+    asyncio.run(read_back())
+    assert lane_cases._sessions[token_hash] == kept
+
+    # A fresh sign-up's answers: none of them reads the session's facts.
+    reads: list[list[str]] = []
+    real = lane_repo.sessions_facts
+
+    def counted(connection: Any, token_hashes: list[str]) -> Any:
+        reads.append(token_hashes)
+        return real(connection, token_hashes)
+
+    monkeypatch.setattr(lane_repo, "sessions_facts", counted)
+    fresh = _sign_up(lane, slug, "KEPT2").json()
+    served = _counts(lane)[0]["answer"]
+    for trial in fresh["trials"]:
+        assert _answer(lane, fresh["token"], trial).status_code == 201
+    assert _counts(lane)[0]["answer"] == served + len(fresh["trials"])
+    assert reads == []
+
+
+def test_a_completion_marks_only_a_session_that_may_complete(
+    lane: TestClient, slug: str
+) -> None:
+    """A completion reads its context and marks the session (on PostgreSQL in one statement):
+    when it does not complete, nothing may have been written. A session with a trial
+    unanswered, in a closed study or abandoned is left as it was; a finished one is marked."""
+    from service.db.repositories import lane as lane_repo
+    from service.web.participant_lane import LaneDatabase
+
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    session = _sign_up(lane, slug, "MARK").json()
+    token_hash = hash_token(session["token"])
+    for trial in session["trials"][:-1]:
+        assert _answer(lane, session["token"], trial).status_code == 201
+    database = LaneDatabase(app_state.engine)
+
+    def work(connection: Any) -> Any:
+        found = lane_repo.complete_session(connection, token_hash, datetime.now(UTC))
+        return "none" if found is None else ("marked" if found[1]() else "not marked")
+
+    def complete() -> Any:
+        async def scenario() -> Any:
+            try:
+                return await database.run(work, write=True, one_write=True)
+            finally:
+                await database.aclose()
+
+        return asyncio.run(scenario())
+
+    def participant() -> tuple[str, Any]:
+        with app_state.sessionmaker() as db:
+            row = db.execute(select(Participant.status, Participant.completed_at)
+                             .where(Participant.worker_id == "MARK")).one()
+        return row[0], row[1]
+
+    def set_participant(status: str) -> None:
+        with session_scope(app_state.sessionmaker) as db:
+            db.execute(update(Participant).where(Participant.worker_id == "MARK")
+                       .values(status=status))
+
+    assert complete() == "none"  # a trial unanswered
+    assert participant() == ("in_progress", None)
+    assert _answer(lane, session["token"], session["trials"][-1]).status_code == 201
+    _set_status(app_state, slug, "closed")
+    assert complete() == "none"
+    assert participant() == ("in_progress", None)
+    _set_status(app_state, slug, "open")
+    set_participant("abandoned")
+    assert complete() == "none"
+    assert participant() == ("abandoned", None)
+    set_participant("in_progress")
+    assert complete() == "marked"
+    status, completed_at = participant()
+    assert status == "completed" and completed_at is not None
+    assert complete() == "none"  # completed already: the reference answers it
+
+
 def test_a_second_first_answer_to_a_trial_inserts_nothing_and_is_handed_on(
     lane: TestClient, slug: str, database_kind: str
 ) -> None:

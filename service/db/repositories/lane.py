@@ -11,15 +11,15 @@ tests/test_participant_lane.py).
 On PostgreSQL the lane's connections are asyncpg's, driven from these plain functions
 (``service.db.awaiting``: each statement suspends the unit of work, not the event loop); each
 statement is one round trip, so these functions send as few as the rules allow. An answer is one
-writing statement that also checks the session (after the first answer a process sees of it,
-whose facts are read first), a completion is its context and one writing statement, and neither
-needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). A group of sign-ups
-(those of one process waiting for the same study) reads the study, then locks its row and reads
-the four facts in one round trip (a function in ``pg_temp``), and writes the participants, their
-tokens, their trials and the counters in one statement: the study's sign-ups queue on that lock,
-which is held for the facts' answer, the writes and the commit, where one statement per table
-held it for ten round trips per sign-up. On SQLite every statement runs when executed, on a
-local file. Both drivers return JSON columns as text, parsed here.
+writing statement that also checks the session (whose facts a process keeps from the sign-up, or
+reads at the first answer it sees), a completion is one statement that reads its context and
+marks it, and neither needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). A
+group of sign-ups (those of one process waiting for the same study) reads the study, then locks
+its row and reads the four facts in one round trip (a function in ``pg_temp``), and writes the
+participants, their tokens, their trials and the counters in one statement: the study's sign-ups
+queue on that lock, which is held for the facts' answer, the writes and the commit, where one
+statement per table held it for ten round trips per sign-up. On SQLite every statement runs
+when executed, on a local file. Both drivers return JSON columns as text, parsed here.
 """
 
 from __future__ import annotations
@@ -48,8 +48,7 @@ __all__ = [
     "SignUpFacts",
     "StudyRow",
     "add_participants",
-    "completion_context",
-    "mark_completed",
+    "complete_session",
     "session_stimuli",
     "sessions_facts",
     "sign_up_facts",
@@ -272,7 +271,7 @@ UPDATE stimulus_allocation SET n_allocated = n_allocated + :delta WHERE stimulus
 # PostgreSQL: the writes of a group of sign-ups in one statement (one round trip under the
 # study's lock): the participants, their tokens, their trials (unnested from arrays, matched to
 # their participant by (platform, worker_id), unique in a study) and the allocation counters;
-# returns every trial with its participant's key, in position order.
+# returns every trial with its participant's key and id, in position order.
 _ADD_PARTICIPANTS = """
 WITH incoming AS (
     SELECT * FROM unnest(
@@ -311,16 +310,17 @@ WITH incoming AS (
     FROM unnest(CAST(:raised_ids AS INTEGER[]), CAST(:raised_by AS INTEGER[])) AS r(id, delta)
     WHERE stimulus_allocation.stimulus_id = r.id
 )
-SELECT p.platform, p.worker_id, t.id
+SELECT p.platform, p.worker_id, p.id, t.id
 FROM new_trials t JOIN new_participants p ON p.id = t.participant_id
 ORDER BY t.participant_id, t.position
 """
 # Completion.
 _COMPLETION_CONTEXT = """
-SELECT p.id, p.status, p.platform, p.assignment_id, p.turk_submit_to, s.status, s.slug,
-       s.completion_code, s.prolific_completion_url,
-       (SELECT count(*) FROM trial WHERE trial.participant_id = p.id),
-       (SELECT count(*) FROM answer WHERE answer.participant_id = p.id)
+SELECT p.id AS participant_id, p.status AS participant_status, p.platform, p.assignment_id,
+       p.turk_submit_to, s.status AS study_status, s.slug, s.completion_code,
+       s.prolific_completion_url,
+       (SELECT count(*) FROM trial WHERE trial.participant_id = p.id) AS total,
+       (SELECT count(*) FROM answer WHERE answer.participant_id = p.id) AS answered
 FROM session_token k
 JOIN participant p ON p.id = k.participant_id
 JOIN study s ON s.id = p.study_id
@@ -330,6 +330,21 @@ _MARK_COMPLETED = """
 UPDATE participant SET status = 'completed', completed_at = :now, last_active_at = :now
 WHERE id = :participant_id AND status = 'in_progress'
 RETURNING id
+"""
+# PostgreSQL: the context and the mark in one statement (one round trip, atomic without a
+# transaction of its own). The update's conditions are ``_may_complete``'s on the context, and
+# the participant's status once more on its current row, so it marks only a session that the
+# context says may complete and that nothing completed or abandoned meanwhile.
+_COMPLETE_SESSION = f"""
+WITH context AS ({_COMPLETION_CONTEXT}), marked AS (
+    UPDATE participant SET status = 'completed', completed_at = :now, last_active_at = :now
+    FROM context c
+    WHERE participant.id = c.participant_id AND participant.status = 'in_progress'
+      AND c.participant_status = 'in_progress' AND c.study_status IN ({_RUNNING})
+      AND c.answered >= c.total
+    RETURNING participant.id
+)
+SELECT c.*, EXISTS (SELECT 1 FROM marked) FROM context c
 """
 # The bundle: a session's clips with what their cache keys need.
 _SESSION_STIMULI = """
@@ -535,6 +550,8 @@ class StudyRow:
     consent_text: str
     instructions_text: str
     items: list[dict[str, Any]]
+    # The items' stored JSON text, as ``SessionFacts.items`` (it keys the parsed items' cache).
+    items_text: str
     attention_checks: list[dict[str, Any]]
     abandon_after_s: int
 
@@ -547,7 +564,7 @@ def study_for_sign_up(connection: LaneConnection, slug: str) -> StudyRow | None:
     return StudyRow(
         id=int(row[0]), slug=str(row[1]), title=str(row[2]), description=str(row[3]),
         status=str(row[4]), consent_text=str(row[5]), instructions_text=str(row[6]),
-        items=_json(row[7]), attention_checks=_json(row[8]),
+        items=_json(row[7]), items_text=str(row[7]), attention_checks=_json(row[8]),
         abandon_after_s=int(row[9]),
     )
 
@@ -632,10 +649,10 @@ class Newcomer:
 
 def add_participants(
     connection: LaneConnection, newcomers: list[Newcomer], now: datetime
-) -> list[list[int]]:
+) -> list[tuple[int, list[int]]]:
     """Insert each newcomer (of one study): the participant, its token and its trials, and raise
-    the allocation counters; returns each one's trial ids in position order. One statement on
-    PostgreSQL, whatever the number of newcomers."""
+    the allocation counters; returns each one's participant id and trial ids (in position
+    order). One statement on PostgreSQL, whatever the number of newcomers."""
     if not newcomers:
         return []
     stamp = _bind_datetime(connection, now)
@@ -670,15 +687,17 @@ def add_participants(
                      if "attention_expected" in trial else None for _, _, trial in trials],
         "raised_ids": list(raised), "raised_by": list(raised.values()),
     }).fetchall()
+    participant_ids: dict[tuple[str, str], int] = {}
     trial_ids: dict[tuple[str, str], list[int]] = {key: [] for key in keys}
-    for platform, worker_id, trial_id in rows:
+    for platform, worker_id, participant_id, trial_id in rows:
+        participant_ids[(str(platform), str(worker_id))] = int(participant_id)
         trial_ids[(str(platform), str(worker_id))].append(int(trial_id))
-    return [trial_ids[key] for key in keys]
+    return [(participant_ids[key], trial_ids[key]) for key in keys]
 
 
 def _add_participant_sqlite(
     connection: LaneConnection, newcomer: Newcomer, stamp: Any
-) -> list[int]:
+) -> tuple[int, list[int]]:
     participant_id = int(_execute(
         connection, _INSERT_PARTICIPANT, {**newcomer.participant, "now": stamp}
     ).fetchone()[0])
@@ -696,7 +715,7 @@ def _add_participant_sqlite(
             _cursor(connection).executemany(_sql(connection, text), rows)
     ids = _execute(connection, _TRIAL_IDS, {"participant_id": participant_id}).fetchall()
     _raise_counts(connection, newcomer.allocated, +1)
-    return [int(i) for (i,) in ids]
+    return participant_id, [int(i) for (i,) in ids]
 
 
 def _raise_counts(connection: LaneConnection, stimulus_ids: list[int], delta: int) -> None:
@@ -729,10 +748,30 @@ class CompletionContext:
     answered: int
 
 
-def completion_context(connection: LaneConnection, token_hash: str) -> CompletionContext | None:
+def complete_session(
+    connection: LaneConnection, token_hash: str, now: datetime
+) -> tuple[CompletionContext, Callable[[], bool]] | None:
+    """Mark the session of ``token_hash`` completed if it may complete (``_may_complete``: in
+    progress, its study running, every trial answered): its context, and ``marked``, to be
+    called after the commit (False: it was completed or abandoned meanwhile, nothing written).
+    None, having written nothing, for an unknown token or a session that may not complete.
+    One statement on PostgreSQL (``_COMPLETE_SESSION``), two on SQLite."""
+    stamp = _bind_datetime(connection, now)
+    if connection.dialect.name == "postgresql":
+        row = _execute(connection, _COMPLETE_SESSION,
+                       {"token_hash": token_hash, "now": stamp}).fetchone()
+        if row is None:
+            return None
+        context, marked = _completion_context(row), bool(row[11])
+        return (context, lambda: marked) if _may_complete(context) else None
     row = _execute(connection, _COMPLETION_CONTEXT, {"token_hash": token_hash}).fetchone()
-    if row is None:
+    if row is None or not _may_complete(context := _completion_context(row)):
         return None
+    params = {"participant_id": context.participant_id, "now": stamp}
+    return context, _read_later(connection, _execute(connection, _MARK_COMPLETED, params))
+
+
+def _completion_context(row: Any) -> CompletionContext:
     return CompletionContext(
         participant_id=int(row[0]), participant_status=str(row[1]), platform=str(row[2]),
         assignment_id=row[3], turk_submit_to=row[4], study_status=str(row[5]),
@@ -741,13 +780,10 @@ def completion_context(connection: LaneConnection, token_hash: str) -> Completio
     )
 
 
-def mark_completed(
-    connection: LaneConnection, participant_id: int, now: datetime
-) -> Callable[[], bool]:
-    """Mark a session in progress completed; returns ``marked``, to be called after the
-    commit: False if the session was not in progress any more (nothing was written)."""
-    params = {"participant_id": participant_id, "now": _bind_datetime(connection, now)}
-    return _read_later(connection, _execute(connection, _MARK_COMPLETED, params))
+def _may_complete(context: CompletionContext) -> bool:
+    """The reference's rule for completing (``service.studies.sessions``), on the context."""
+    return (context.participant_status == "in_progress"
+            and context.study_status in RUNNING_STATUSES and context.answered >= context.total)
 
 
 def session_stimuli(
