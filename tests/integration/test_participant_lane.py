@@ -800,6 +800,66 @@ def _set_status(app_state: Any, slug: str, status: str) -> None:
 
 
 @pytest.mark.only_database("postgres")
+def test_a_sign_ups_lookups_probe_the_participants_however_they_were_planned(
+    fresh_database_url: str, study_factory: Callable[..., str]
+) -> None:
+    """PostgreSQL: the lane's connections plan the sign-up's lookups once, generically, maybe
+    before the tables have statistics. The lookups of a study's participants must stay probes
+    of an index, touching a row per worker asked about and one for the oldest session in
+    progress, in a study of 5,000 either way: without statistics the worker probe once took the
+    other index led by the study and filtered all of them (before migration 0007), and with
+    them the stale check was planned as a scan of them all."""
+    from service.db.awaiting import connect_awaiting
+    from service.db.engine import make_engine, make_sessionmaker
+    from service.db.migrate import migrate
+    from service.db.repositories import lane as lane_repo
+
+    migrate(fresh_database_url)
+    engine = make_engine(fresh_database_url)
+    slug = study_factory(make_sessionmaker(engine), "probe")
+    with engine.begin() as connection:  # 5,000 sessions in progress, none stale
+        study_id, dataset_id = connection.execute(text(
+            "SELECT s.id, d.id FROM study s JOIN dataset d ON d.study_id = s.id"
+            " WHERE s.slug = :slug"), {"slug": slug}).one()
+        connection.execute(text(
+            "INSERT INTO participant (study_id, dataset_id, platform, worker_id, status,"
+            " started_at, last_active_at) SELECT :study, :dataset, 'prolific', 'P' || n,"
+            " 'in_progress', now(), now() FROM generate_series(1, 5000) AS n"),
+            {"study": study_id, "dataset": dataset_id})
+
+    def rows_touched(plan: dict[str, Any]) -> int:
+        # Per loop, rounded (EXPLAIN's figures): about one row per probe.
+        own = 0
+        if plan.get("Relation Name") == "participant":
+            own = (plan["Actual Rows"] + plan.get("Rows Removed by Filter", 0)) * plan[
+                "Actual Loops"]
+        return own + sum(rows_touched(child) for child in plan.get("Plans", []))
+
+    async def touched(analyse: bool) -> int:
+        # A connection as the lane's (generic plans); PREPARE over the simple protocol.
+        connection = await connect_awaiting(engine, lock_timeout="2s")
+        try:
+            if analyse:
+                await connection.raw.execute("ANALYZE participant")
+            await connection.raw.execute(
+                "PREPARE lookups(integer, text[], text[], timestamptz) AS "
+                + lane_repo._lookups_in_function)
+            plan = json.loads(await connection.raw.fetchval(
+                f"EXPLAIN (ANALYZE, FORMAT JSON) EXECUTE lookups({study_id}, "
+                "ARRAY['prolific', 'prolific'], ARRAY['NEW', 'P3'], now() - interval '1 hour')"))
+            return rows_touched(plan[0]["Plan"])
+        finally:
+            await connection.aclose()
+
+    try:
+        # P3 is found, NEW is not, and the oldest session in progress is read.
+        counts = [asyncio.run(touched(analyse)) for analyse in (False, True)]
+        assert max(counts) <= 3, counts
+    finally:
+        engine.dispose()
+
+
+@pytest.mark.only_database("postgres")
 def test_a_sign_up_that_waited_for_the_lock_counts_what_the_holder_allocated(
     lane: TestClient, slug: str
 ) -> None:

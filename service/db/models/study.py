@@ -187,12 +187,14 @@ class Participant(Base):
         CheckConstraint(f"status IN ({_in(ParticipantStatus)})", name="status_allowed"),
         CheckConstraint("platform IN ('mturk', 'prolific', 'direct')", name="platform_allowed"),
         # The abandonment sweep reads only the in-progress sessions of one study, oldest first.
-        Index("ix_participant_study_id_status_last_active_at", "study_id", "status",
+        # Led by the status: only the unique index leads with the study, so that a probe of a
+        # worker's session by its key cannot be planned on this one (migration 0007).
+        Index("ix_participant_status_study_id_last_active_at", "status", "study_id",
               "last_active_at"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    # Indexed by the composite index above (study_id leads it).
+    # Indexed by the unique constraint above (study_id leads it).
     study_id: Mapped[int] = mapped_column(ForeignKey("study.id", ondelete="CASCADE"))
     dataset_id: Mapped[int] = mapped_column(
         ForeignKey("dataset.id", ondelete="NO ACTION"), index=True

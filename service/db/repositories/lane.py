@@ -184,17 +184,28 @@ WHERE study_id = :study_id AND status = 'in_progress' AND last_active_at < :cuto
 LIMIT 1
 """
 # PostgreSQL: which of a group's workers have a session already, as a JSON array of
-# ``[platform, worker_id]``.
+# ``[platform, worker_id]``, and whether a session in progress is stale. Each is written so that
+# its plan cannot depend on the tables' statistics: the lane's connections plan once for all
+# values (``service.db.awaiting``), maybe while the tables are still empty, and a plan that
+# filtered a study's participants instead of probing the unique index read all of them at every
+# sign-up. So each worker is one probe of (study, platform, worker id), a LATERAL subquery that
+# cannot be flattened into a join; and the stale check reads the oldest session in progress
+# from the head of the (study, status, last active) index.
 _EXISTING_WORKERS = """
-SELECT CAST(json_agg(json_build_array(platform, worker_id)) AS TEXT) FROM participant
-WHERE study_id = :study_id
-  AND (platform, worker_id) IN (SELECT * FROM unnest(CAST(:platforms AS TEXT[]),
-                                                     CAST(:worker_ids AS TEXT[])))
+SELECT CAST(json_agg(json_build_array(w.platform, w.worker_id)) AS TEXT)
+FROM unnest(CAST(:platforms AS TEXT[]), CAST(:worker_ids AS TEXT[])) AS w(platform, worker_id)
+CROSS JOIN LATERAL (SELECT 1 FROM participant p
+                    WHERE p.study_id = :study_id AND p.platform = w.platform
+                      AND p.worker_id = w.worker_id LIMIT 1) AS found
+"""
+_OLDEST_IN_PROGRESS = """
+SELECT last_active_at FROM participant WHERE study_id = :study_id AND status = 'in_progress'
+ORDER BY last_active_at LIMIT 1
 """
 # PostgreSQL: the four lookups in one query, the workers, datasets and counts as JSON arrays.
 _SIGN_UP_FACTS = f"""
 SELECT ({_EXISTING_WORKERS}),
-       EXISTS ({_HAS_STALE}),
+       COALESCE(({_OLDEST_IN_PROGRESS}) < :cutoff, FALSE),
        (SELECT CAST(json_agg(json_build_array(id, name, subset_size) ORDER BY id) AS TEXT)
         FROM dataset WHERE study_id = :study_id),
        (SELECT CAST(json_agg(json_build_array(dataset_id, stimulus_id, n_allocated)
