@@ -185,12 +185,15 @@ LIMIT 1
 """
 # PostgreSQL: which of a group's workers have a session already, as a JSON array of
 # ``[platform, worker_id]``, and whether a session in progress is stale. Each is written so that
-# its plan cannot depend on the tables' statistics: the lane's connections plan once for all
-# values (``service.db.awaiting``), maybe while the tables are still empty, and a plan that
-# filtered a study's participants instead of probing the unique index read all of them at every
-# sign-up. So each worker is one probe of (study, platform, worker id), a LATERAL subquery that
-# cannot be flattened into a join; and the stale check reads the oldest session in progress
-# from the head of the (study, status, last active) index.
+# it is planned as an index probe with or without the tables' statistics: the lane's connections
+# plan once for all values (``service.db.awaiting``), often while the tables have none, and two
+# plans read every participant of the study at every sign-up, under the study's lock (tested
+# at 5,000). The workers, written as ``IN (unnest ...)``, were joined to a scan of the study's
+# participants; and the stale check, written as EXISTS, became a sequential scan once the table
+# had statistics (the planner expects an early match, which never comes while nothing is
+# stale). So each worker is one probe of (study, platform, worker
+# id), a LATERAL subquery that cannot be flattened into a join; and the stale check reads the
+# oldest session in progress from the head of the (status, study, last active) index.
 _EXISTING_WORKERS = """
 SELECT CAST(json_agg(json_build_array(w.platform, w.worker_id)) AS TEXT)
 FROM unnest(CAST(:platforms AS TEXT[]), CAST(:worker_ids AS TEXT[])) AS w(platform, worker_id)
