@@ -32,7 +32,7 @@ import orjson
 
 from service.core.study.assignment import allocate
 from service.core.study.design import Item, items_from_json, validate_ratings
-from service.db.models.study import ParticipantStatus, StudyStatus
+from service.db.models.study import StudyStatus
 from service.db.repositories import lane as lane_repo
 from service.db.repositories.assignment import dataset_states_from, seeded_rng
 from service.errors import Unprocessable
@@ -46,8 +46,6 @@ __all__ = [
     "try_sign_ups",
     "try_store_new_answers",
 ]
-
-_IN_PROGRESS = ParticipantStatus.IN_PROGRESS.value
 
 
 def try_sign_up(

@@ -36,7 +36,7 @@ from sqlalchemy.engine import Connection
 
 from service.db.awaiting import AwaitingConnection
 from service.db.base import UtcDateTime
-from service.db.models.study import RUNNING_STATUSES
+from service.db.models.study import RUNNING_STATUSES, ParticipantStatus
 
 __all__ = [
     "POSTGRES_CONNECTION_SETUP",
@@ -191,9 +191,9 @@ LIMIT 1
 # at 5,000). The workers, written as ``IN (unnest ...)``, were joined to a scan of the study's
 # participants; and the stale check, written as EXISTS, became a sequential scan once the table
 # had statistics (the planner expects an early match, which never comes while nothing is
-# stale). So each worker is one probe of (study, platform, worker
-# id), a LATERAL subquery that cannot be flattened into a join; and the stale check reads the
-# oldest session in progress from the head of the (status, study, last active) index.
+# stale). So each worker is one probe of (study, platform, worker id), a LATERAL subquery that
+# cannot be flattened into a join; and the stale check reads the oldest session in progress
+# from the head of the (status, study, last active) index.
 _EXISTING_WORKERS = """
 SELECT CAST(json_agg(json_build_array(w.platform, w.worker_id)) AS TEXT)
 FROM unnest(CAST(:platforms AS TEXT[]), CAST(:worker_ids AS TEXT[])) AS w(platform, worker_id)
@@ -796,7 +796,7 @@ def _completion_context(row: Any) -> CompletionContext:
 
 def _may_complete(context: CompletionContext) -> bool:
     """The reference's rule for completing (``service.studies.sessions``), on the context."""
-    return (context.participant_status == "in_progress"
+    return (context.participant_status == ParticipantStatus.IN_PROGRESS.value
             and context.study_status in RUNNING_STATUSES and context.answered >= context.total)
 
 
