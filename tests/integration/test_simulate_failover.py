@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -20,6 +21,29 @@ from service.simulation.local_server import LocalServer
 
 pytestmark = pytest.mark.slow
 
+KILL_AFTER_ANSWERS = 12  # of about 170: the kill lands early in the run, never after it
+
+
+def _kill_once_answers_are_stored(
+    server: LocalServer, database_url: str, stop: threading.Event
+) -> None:
+    """SIGKILL ``server`` once the crowd has stored a few answers.
+
+    The kill waits on progress, not on a timer: a fast machine can finish the whole crowd before
+    a fixed delay, and then nothing was killed mid-run.
+    """
+    engine = make_engine(database_url)
+    try:
+        deadline = time.monotonic() + 60.0
+        while not stop.is_set() and time.monotonic() < deadline:
+            with session_scope(make_sessionmaker(engine), write=False) as session:
+                if (session.scalar(select(func.count(Answer.id))) or 0) >= KILL_AFTER_ANSWERS:
+                    server.kill()
+                    return
+            stop.wait(0.01)
+    finally:
+        engine.dispose()
+
 
 @pytest.mark.only_database("postgres")  # several app processes on one database
 def test_a_killed_process_loses_no_acknowledged_answer(
@@ -30,12 +54,16 @@ def test_a_killed_process_loses_no_acknowledged_answer(
             LocalServer(fresh_database_url, tmp_path / "b", extra_env=env) as second:
         config = CrowdConfig(urls=(first.url, second.url), study="demo", participants=24,
                              concurrency=6, seed=5, timeout_s=10.0)
-        killer = threading.Timer(2.0, second.kill)
+        stop = threading.Event()
+        killer = threading.Thread(
+            target=_kill_once_answers_are_stored, args=(second, fresh_database_url, stop)
+        )
         killer.start()
         try:
             report = asyncio.run(run_crowd(config))
         finally:
-            killer.cancel()
+            stop.set()
+            killer.join()
         assert second.process is not None and second.process.poll() is not None
         assert report.failed > 0  # the killed process's participants did notice
         # Participants on the surviving process all finished.
