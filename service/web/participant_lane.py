@@ -246,7 +246,7 @@ class LaneDatabase:
             slots.release()
             _log.debug("participant lane: no connection", exc_info=True)
             return None
-        except BaseException:  # cancelled while connecting (a request's own lone group)
+        except BaseException:  # the request was cancelled while its connection was opened
             slots.release()
             raise
 
@@ -323,51 +323,14 @@ class LaneDatabase:
         queue: _GroupQueue[R, V] | None = self._group_queues.get(key)
         if queue is None or queue.loop is not loop:
             queue = self._group_queues[key] = _GroupQueue(loop)
-        if not queue.waiting and not queue.draining:
-            return await self._alone(key, kind, queue, request)
         future: asyncio.Future[V | None] = loop.create_future()
         queue.waiting.append((request, future))
         if len(queue.draining) < kind.in_flight:
-            self._start_drain(key, kind, queue)
+            task = loop.create_task(self._drain(key, kind, queue))
+            queue.draining.add(task)  # held until done: the loop keeps only weak references
+            task.add_done_callback(queue.draining.discard)
         # shield: a request cancelled meanwhile must not cancel its group's unit of work.
         return await asyncio.shield(future)
-
-    async def _alone(
-        self, key: tuple[str, str], kind: _GroupKind[R, V], queue: _GroupQueue[R, V], request: R
-    ) -> V | None:
-        """Nothing of queue ``key`` is under way: ``request`` is a group of one, run in its
-        caller's task. That saves the group's task, its future and the shield, a sixth of a lone
-        answer's CPU in this process (BENCHMARKS.md), and at low concurrency most answers and
-        sign-ups come alone. Requests that arrive meanwhile queue as behind any group under
-        way; it counts as one of the ``in_flight`` groups, and when it ends, a group's task is
-        started for those still waiting if there is room for one."""
-        task = asyncio.current_task()
-        assert task is not None
-        queue.draining.add(task)  # in flight, and waited for by ``aclose``
-        busy = kind.key(request) if kind.key is not None else None
-        if kind.key is not None:
-            queue.busy.add(busy)
-        try:
-            results = await self._awaiting_unit(
-                lambda connection: kind.work(connection, [request]), kind.transaction
-            )
-        finally:
-            queue.busy.discard(busy)
-            queue.draining.discard(task)
-            if queue.waiting and len(queue.draining) < kind.in_flight:
-                self._start_drain(key, kind, queue)
-            elif not queue.draining and self._group_queues.get(key) is queue:
-                del self._group_queues[key]  # the last one out drops the queue (``_drain``)
-        self.groups_run[key[0]] += 1
-        self.requests_grouped[key[0]] += 1
-        return results[0] if results else None
-
-    def _start_drain(
-        self, key: tuple[str, str], kind: _GroupKind[R, V], queue: _GroupQueue[R, V]
-    ) -> None:
-        task = queue.loop.create_task(self._drain(key, kind, queue))
-        queue.draining.add(task)  # held until done: the loop keeps only weak references
-        task.add_done_callback(queue.draining.discard)
 
     async def _drain(
         self, key: tuple[str, str], kind: _GroupKind[R, V], queue: _GroupQueue[R, V]

@@ -976,10 +976,9 @@ def test_concurrent_sign_ups_of_a_process_share_units_of_work_on_postgres(
     lane: TestClient, slug: str
 ) -> None:
     """PostgreSQL: sign-ups that arrive while the study's group is under way wait for the next
-    group, so two waves of 12 take three units of work (the first sign-up, which found nothing
-    under way, alone; the other eleven together; then the second wave); every one is served,
-    the counts end within one, and a sign-up cancelled while it waits does not stop the others
-    (its own allocation is kept, and released as abandoned later, as a lost reply's would be)."""
+    group, so two waves of 12 take two units of work; every one is served, the counts end
+    within one, and a sign-up cancelled while it waits does not stop the others (its own
+    allocation is kept, and released as abandoned later, as a lost reply's would be)."""
     from service.studies import sessions
     from service.web.participant_lane import LaneDatabase
 
@@ -1005,9 +1004,8 @@ def test_concurrent_sign_ups_of_a_process_share_units_of_work_on_postgres(
     assert isinstance(views[17], asyncio.CancelledError)
     served = [view for k, view in enumerate(views) if k != 17]
     assert all(view is not None and view.token for view in served), served
-    # The first ran alone; the eleven that came while it ran went together into the second
-    # group, and the twelve that came while those ran into the third.
-    assert (database.groups_run["sign_up"], database.requests_grouped["sign_up"]) == (3, 24)
+    # The twelve that came while the first group ran went together into the second.
+    assert (database.groups_run["sign_up"], database.requests_grouped["sign_up"]) == (2, 24)
     with app_state.sessionmaker() as db:
         workers = db.scalars(select(Participant.worker_id).join(Study).where(
             Study.slug == slug)).all()
@@ -1073,12 +1071,11 @@ def test_concurrent_answers_of_a_process_share_one_statement_on_postgres(
     assert [o.trial_id for o in outcomes] == [r.trial_id for r in requests]
     assert [o.answered for o in outcomes] == [1] * 10 + [2]
     assert all(o.received_at == r.now for o, r in zip(outcomes, requests, strict=True))
-    # The first session's first answer found nothing under way and ran alone. The other ten
-    # were waiting when the next group started: it took the nine other sessions, and the first
-    # session's second answer waited for its first (the other groups' tasks found only that
-    # one, busy, and ended) and went alone into the third.
+    # All eleven were waiting when the first group started: it took the ten sessions, and the
+    # first session's second answer waited for it (the other groups' tasks found only that
+    # one, busy, and ended) and went alone into the next.
     assert ANSWER_GROUPS_IN_FLIGHT > 1
-    assert (database.groups_run["answer"], database.requests_grouped["answer"]) == (3, 11)
+    assert (database.groups_run["answer"], database.requests_grouped["answer"]) == (2, 11)
     assert database._group_queues == {}
     with app_state.sessionmaker() as db:
         stored = {a.trial_id: a for a in db.scalars(select(Answer).where(
@@ -1098,72 +1095,34 @@ def test_concurrent_answers_of_a_process_share_one_statement_on_postgres(
 
 
 @pytest.mark.only_database("postgres")
-def test_a_request_that_finds_nothing_under_way_runs_alone_in_its_own_task(
-    lane: TestClient, slug: str
+def test_requests_cancelled_while_the_lane_connects_leave_it_its_connections(
+    lane: TestClient,
 ) -> None:
-    """PostgreSQL: an answer that finds no group under way is a group of one, run in its
-    caller's task (no group task of its own); the answers that arrive meanwhile queue behind it
-    and are all served, the same session's next one after it. A request cancelled while its
-    lone group connects or runs gives its connection's slot back, so cancellations never leave
-    the lane without connections."""
+    """PostgreSQL: a unit of work runs in its request's task (a completion, a resume's read),
+    which the server may cancel, also while the lane opens a connection for it. Each such
+    cancellation gives its connection's slot back: more cancellations than slots leave the lane
+    able to serve the next request."""
     from service.web.participant_lane import LANE_POSTGRES_CONNECTIONS, LaneDatabase
 
-    app_state = lane.app.state  # type: ignore[attr-defined]
-    database = LaneDatabase(app_state.engine)
-    # More cancellations than slots; the lane's idle connections take the first few.
-    cancellations = LANE_POSTGRES_CONNECTIONS + 4
-    people = _sessions_of(lane, slug, "GL", 3 + cancellations + 1)
-    (a, a_trials), (b, b_trials), (c, c_trials) = people[:3]
+    database = LaneDatabase(lane.app.state.engine)  # type: ignore[attr-defined]
 
-    def answer(token: str, trial: dict[str, Any]) -> Any:
-        return asyncio.ensure_future(database.store_answer(_answer_request(token, trial)))
+    def select_1() -> Any:
+        return asyncio.ensure_future(database.run(
+            lambda connection: connection.execute("SELECT 1").fetchone(), write=False))
 
-    async def scenario() -> list[Any]:
+    async def scenario() -> Any:
         try:
-            # a's session row is locked elsewhere: its first answer waits, alone, while b's and
-            # c's group runs and ends; a's second waits for the first, and only the first's end
-            # can start its group.
-            with app_state.engine.connect() as holder:
-                holder.execute(select(Participant.id).where(Participant.worker_id == "GL0")
-                               .with_for_update())
-                first = answer(a, a_trials[0])
-                await asyncio.sleep(0)
-                queue = database._group_queues[("answer", "")]
-                assert queue.draining == {first}
-                later = [answer(a, a_trials[1]), answer(b, b_trials[0]), answer(c, c_trials[0])]
-                await asyncio.wait_for(asyncio.gather(*later[1:]), 30)
-                async def groups_ended() -> None:
-                    while queue.draining != {first}:
-                        await asyncio.sleep(0.01)
-
-                await asyncio.wait_for(groups_ended(), 30)
-                assert not first.done() and not later[0].done()
-                holder.rollback()
-            outcomes = list(await asyncio.wait_for(asyncio.gather(first, *later), 30))
-            assert database._group_queues == {}
-            # The first alone, then b's and c's together while it ran, then a's second alone
-            # after it.
-            assert (database.groups_run["answer"], database.requests_grouped["answer"]) == (3, 4)
-            for token, trials in people[3:-1]:
-                task = answer(token, trials[0])
-                await asyncio.sleep(0)  # under way: connecting, or its statement sent
+            for _ in range(LANE_POSTGRES_CONNECTIONS + 2):
+                task = select_1()
+                await asyncio.sleep(0)  # it has taken a slot and is connecting
                 task.cancel()
                 with pytest.raises(asyncio.CancelledError):
                     await task
-            assert database._group_queues == {}
-            token, trials = people[-1]
-            outcomes.append(await asyncio.wait_for(database.store_answer(
-                _answer_request(token, trials[0])), 30))
-            return outcomes
+            return await asyncio.wait_for(select_1(), 30)
         finally:
             await database.aclose()
 
-    outcomes = asyncio.run(scenario())
-    assert [(o.trial_id, o.answered) for o in outcomes] == [
-        (a_trials[0]["id"], 1), (a_trials[1]["id"], 2), (b_trials[0]["id"], 1),
-        (c_trials[0]["id"], 1), (people[-1][1][0]["id"], 1)]
-    # The cancelled ones ended no group; the last one did, alone.
-    assert (database.groups_run["answer"], database.requests_grouped["answer"]) == (4, 5)
+    assert tuple(asyncio.run(scenario())) == (1,)
 
 
 @pytest.mark.only_database("postgres")
