@@ -96,6 +96,9 @@ SIGN_UP_GROUPS_IN_FLIGHT = 2
 # PostgreSQL: the same for answers, each of another session (``LaneDatabase.store_answer``).
 MAX_GROUPED_ANSWERS = 64
 ANSWER_GROUPS_IN_FLIGHT = 3
+# PostgreSQL: the same for the bundles' reads (``LaneDatabase.session_stimuli``).
+MAX_GROUPED_BUNDLES = 64
+BUNDLE_GROUPS_IN_FLIGHT = 2
 
 R = TypeVar("R")  # a grouped request
 V = TypeVar("V")  # its result
@@ -179,8 +182,8 @@ class LaneDatabase:
         self.units_committed = 0
         # PostgreSQL: how many groups of each kind ("sign_up", "answer") ran, and how many
         # requests they carried.
-        self.groups_run: dict[str, int] = {"sign_up": 0, "answer": 0}
-        self.requests_grouped: dict[str, int] = {"sign_up": 0, "answer": 0}
+        self.groups_run: dict[str, int] = {"sign_up": 0, "answer": 0, "bundle": 0}
+        self.requests_grouped: dict[str, int] = dict.fromkeys(self.groups_run, 0)
         self.served: dict[str, int] = dict.fromkeys(_ROUTES, 0)
         self.handed_on: dict[str, int] = dict.fromkeys(_ROUTES, 0)
 
@@ -313,6 +316,20 @@ class LaneDatabase:
                 lambda c: lane_cases.try_store_new_answers(c, [request])[0], write=True
             )
         return await self._grouped(("answer", ""), _ANSWER_GROUPS, request)
+
+    async def session_stimuli(self, token_hash: str) -> lane_repo.SessionStimuli | None:
+        """The bundle's facts of the session of ``token_hash`` (``lane_repo.session_stimuli``),
+        or None to hand the request on.
+
+        PostgreSQL: read together with the other sessions' whose bundles are asked for while
+        this process' reads of them are under way (at most ``BUNDLE_GROUPS_IN_FLIGHT``), up
+        to ``MAX_GROUPED_BUNDLES`` in one statement. Under a crowd the bundle's read was one
+        statement in three or four a participant cost the database (BENCHMARKS.md)."""
+        if not self._awaiting:
+            return await self.run(
+                lambda c: lane_repo.session_stimuli(c, token_hash), write=False
+            )
+        return await self._grouped(("bundle", ""), _BUNDLE_GROUPS, token_hash)
 
     async def _grouped(
         self, key: tuple[str, str], kind: _GroupKind[R, V], request: R
@@ -559,6 +576,9 @@ def _answer_token(request: lane_cases.AnswerRequest) -> object:
 
 _ANSWER_GROUPS = _GroupKind(MAX_GROUPED_ANSWERS, ANSWER_GROUPS_IN_FLIGHT, False, _answer_token,
                             lane_cases.try_store_new_answers)
+# Reads: two asks for one session's bundle may share a group.
+_BUNDLE_GROUPS = _GroupKind(MAX_GROUPED_BUNDLES, BUNDLE_GROUPS_IN_FLIGHT, False, None,
+                            lane_repo.sessions_stimuli)
 
 
 def _finish_unit(
@@ -720,9 +740,7 @@ class ParticipantLane:
     ) -> _Response | None:
         if len(token) not in sessions.TOKEN_LENGTHS:
             return None
-        found = await database.run(
-            lambda c: lane_repo.session_stimuli(c, hash_token(token)), write=False
-        )
+        found = await database.session_stimuli(hash_token(token))
         if found is None:
             return None
         status, slug, created_at, clips = found

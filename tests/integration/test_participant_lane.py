@@ -799,6 +799,15 @@ def _set_status(app_state: Any, slug: str, status: str) -> None:
         db.execute(update(Study).where(Study.slug == slug).values(status=status))
 
 
+def _rows_touched(plan: dict[str, Any], relations: set[str]) -> int:
+    """The rows of ``relations`` an EXPLAIN (ANALYZE, FORMAT JSON) plan read, filtered ones
+    included; per loop, rounded (EXPLAIN's figures): about one row per probe."""
+    own = 0
+    if plan.get("Relation Name") in relations:
+        own = (plan["Actual Rows"] + plan.get("Rows Removed by Filter", 0)) * plan["Actual Loops"]
+    return own + sum(_rows_touched(child, relations) for child in plan.get("Plans", []))
+
+
 @pytest.mark.only_database("postgres")
 def test_a_sign_ups_lookups_probe_the_participants_however_they_were_planned(
     fresh_database_url: str, study_factory: Callable[..., str]
@@ -827,14 +836,6 @@ def test_a_sign_ups_lookups_probe_the_participants_however_they_were_planned(
             " 'in_progress', now(), now() FROM generate_series(1, 5000) AS n"),
             {"study": study_id, "dataset": dataset_id})
 
-    def rows_touched(plan: dict[str, Any]) -> int:
-        # Per loop, rounded (EXPLAIN's figures): about one row per probe.
-        own = 0
-        if plan.get("Relation Name") == "participant":
-            own = (plan["Actual Rows"] + plan.get("Rows Removed by Filter", 0)) * plan[
-                "Actual Loops"]
-        return own + sum(rows_touched(child) for child in plan.get("Plans", []))
-
     async def touched(analyse: bool) -> int:
         # A connection as the lane's (generic plans); PREPARE over the simple protocol.
         connection = await connect_awaiting(engine, lock_timeout="2s")
@@ -847,7 +848,7 @@ def test_a_sign_ups_lookups_probe_the_participants_however_they_were_planned(
             plan = json.loads(await connection.raw.fetchval(
                 f"EXPLAIN (ANALYZE, FORMAT JSON) EXECUTE lookups({study_id}, "
                 "ARRAY['prolific', 'prolific'], ARRAY['NEW', 'P3'], now() - interval '1 hour')"))
-            return rows_touched(plan[0]["Plan"])
+            return _rows_touched(plan[0]["Plan"], {"participant"})
         finally:
             await connection.aclose()
 
@@ -1092,6 +1093,93 @@ def test_concurrent_answers_of_a_process_share_one_statement_on_postgres(
         assert answer.client_answered_at == request.answer_in.client_answered_at
         assert answer.received_at == request.now
     assert active["GA1"] == requests[1].now
+
+
+@pytest.mark.only_database("postgres")
+def test_concurrent_bundle_reads_of_a_process_share_one_statement_on_postgres(
+    lane: TestClient, slug: str
+) -> None:
+    """PostgreSQL: the bundles' reads asked for together are one statement, and each gives
+    exactly what the single read gives its token: the sessions' clips in trial order, None
+    for an unknown token; a token asked for twice gets its facts twice."""
+    from service.db.repositories import lane as lane_repo
+    from service.web.participant_lane import LaneDatabase
+
+    database = LaneDatabase(lane.app.state.engine)  # type: ignore[attr-defined]
+    people = _sessions_of(lane, slug, "GS", 5)
+    hashes = [hash_token(token) for token, _ in people]
+    asked = [*hashes, "0" * 64, hashes[0]]
+
+    async def scenario() -> tuple[list[Any], list[Any]]:
+        try:
+            grouped = list(await asyncio.gather(*(database.session_stimuli(h) for h in asked)))
+            single = [await database.run(lambda c, h=h: lane_repo.session_stimuli(c, h),
+                                         write=False) for h in asked]
+            return grouped, single
+        finally:
+            await database.aclose()
+
+    grouped, single = asyncio.run(scenario())
+    assert (database.groups_run["bundle"], database.requests_grouped["bundle"]) == (1, 7)
+    assert grouped == single
+    assert grouped[5] is None and all(facts is not None for facts in grouped[:5])
+    for facts, (_, trials) in zip(grouped[:5], people, strict=True):  # the session's own
+        assert [stimulus_id for stimulus_id, _ in facts[3]] == [t["stimulus_id"] for t in trials]
+
+
+@pytest.mark.only_database("postgres")
+def test_the_bundles_read_probes_its_tokens_however_it_was_planned(
+    fresh_database_url: str, study_factory: Callable[..., str]
+) -> None:
+    """PostgreSQL: the grouped bundle read, planned once and generically by the lane's
+    connections, maybe before the tables have statistics, probes each token's session by
+    index: a few rows of the tokens, participants and trials for two tokens asked about
+    among 3,000 sessions, without statistics and with them."""
+    from service.db.awaiting import connect_awaiting
+    from service.db.engine import make_engine, make_sessionmaker
+    from service.db.migrate import migrate
+    from service.db.repositories import lane as lane_repo
+
+    migrate(fresh_database_url)
+    engine = make_engine(fresh_database_url)
+    slug = study_factory(make_sessionmaker(engine), "bundle")
+    with engine.begin() as connection:  # 3,000 sessions of 3 trials, token 'T' || n each
+        study_id, dataset_id = connection.execute(text(
+            "SELECT s.id, d.id FROM study s JOIN dataset d ON d.study_id = s.id"
+            " WHERE s.slug = :slug"), {"slug": slug}).one()
+        connection.execute(text(
+            "INSERT INTO participant (study_id, dataset_id, platform, worker_id, status,"
+            " started_at, last_active_at) SELECT :study, :dataset, 'prolific', 'P' || n,"
+            " 'in_progress', now(), now() FROM generate_series(1, 3000) AS n"),
+            {"study": study_id, "dataset": dataset_id})
+        connection.execute(text(
+            "INSERT INTO session_token (participant_id, token_hash, created_at)"
+            " SELECT id, 'T' || substr(worker_id, 2), now() FROM participant"))
+        connection.execute(text(
+            "INSERT INTO trial (participant_id, position, kind, stimulus_id)"
+            " SELECT p.id, k, 'rating', (SELECT min(id) FROM stimulus"
+            "  WHERE dataset_id = :dataset) FROM participant p, generate_series(0, 2) AS k"),
+            {"dataset": dataset_id})
+
+    async def touched(analyse: bool) -> int:
+        connection = await connect_awaiting(engine, lock_timeout="2s")  # as the lane's
+        try:
+            if analyse:
+                await connection.raw.execute("ANALYZE")
+            await connection.raw.execute("PREPARE bundles(text[]) AS " + lane_repo
+                                         ._SESSIONS_STIMULI.replace(":token_hashes", "$1"))
+            plan = json.loads(await connection.raw.fetchval(
+                "EXPLAIN (ANALYZE, FORMAT JSON) EXECUTE bundles(ARRAY['T17', 'NEW'])"))
+            return _rows_touched(plan[0]["Plan"], {"session_token", "participant", "trial"})
+        finally:
+            await connection.aclose()
+
+    try:
+        # T17: its token, its participant and its 3 trials; NEW: nothing.
+        counts = [asyncio.run(touched(analyse)) for analyse in (False, True)]
+        assert max(counts) <= 5, counts
+    finally:
+        engine.dispose()
 
 
 @pytest.mark.only_database("postgres")

@@ -371,6 +371,21 @@ JOIN stimulus m ON m.id = t.stimulus_id
 WHERE k.token_hash = :token_hash
 ORDER BY t.position
 """
+# PostgreSQL: the same for several sessions at once (a group, ``LaneDatabase.session_stimuli``),
+# each token probed by its unique index whatever the plan (a LATERAL with LIMIT 1 is never
+# flattened into a join), its rows numbered by its place in the array.
+_SESSIONS_STIMULI = """
+SELECT h.n, s.status, s.slug, s.created_at, t.stimulus_id, m.gait_id
+FROM unnest(CAST(:token_hashes AS TEXT[])) WITH ORDINALITY AS h(token_hash, n)
+CROSS JOIN LATERAL (
+    SELECT k.participant_id FROM session_token k WHERE k.token_hash = h.token_hash LIMIT 1
+) k
+JOIN participant p ON p.id = k.participant_id
+JOIN study s ON s.id = p.study_id
+JOIN trial t ON t.participant_id = p.id
+JOIN stimulus m ON m.id = t.stimulus_id
+ORDER BY h.n, t.position
+"""
 _statements: dict[tuple[str, str], str] = {}
 
 
@@ -800,14 +815,33 @@ def _may_complete(context: CompletionContext) -> bool:
             and context.study_status in RUNNING_STATUSES and context.answered >= context.total)
 
 
-def session_stimuli(
-    connection: LaneConnection, token_hash: str
-) -> tuple[str, str, str, list[tuple[int, str]]] | None:
+SessionStimuli = tuple[str, str, str, list[tuple[int, str]]]
+
+
+def session_stimuli(connection: LaneConnection, token_hash: str) -> SessionStimuli | None:
     """``(study status, slug, str(created_at), [(stimulus id, gait id), ...])`` of a session's
     trials in order; None for an unknown token (or a session without trials)."""
     rows = _execute(connection, _SESSION_STIMULI, {"token_hash": token_hash}).fetchall()
+    return _session_stimuli(connection, rows, 0)
+
+
+def sessions_stimuli(
+    connection: LaneConnection, token_hashes: list[str]
+) -> list[SessionStimuli | None]:
+    """``session_stimuli`` of each of ``token_hashes``, in their order: one statement on
+    PostgreSQL (``_SESSIONS_STIMULI``), one per token on SQLite."""
+    if connection.dialect.name != "postgresql":
+        return [session_stimuli(connection, token_hash) for token_hash in token_hashes]
+    rows_of: list[list[Any]] = [[] for _ in token_hashes]
+    for row in _execute(connection, _SESSIONS_STIMULI, {"token_hashes": token_hashes}).fetchall():
+        rows_of[int(row[0]) - 1].append(row)
+    return [_session_stimuli(connection, rows, 1) for rows in rows_of]
+
+
+def _session_stimuli(connection: LaneConnection, rows: list[Any], at: int) -> SessionStimuli | None:
+    # ``rows``' columns from ``at`` on: study status, slug, created_at, stimulus id, gait id.
     if not rows:
         return None
-    status, slug, created_at = rows[0][0], rows[0][1], rows[0][2]
-    clips = [(int(r[3]), str(r[4])) for r in rows]
+    status, slug, created_at = rows[0][at], rows[0][at + 1], rows[0][at + 2]
+    clips = [(int(r[at + 3]), str(r[at + 4])) for r in rows]
     return str(status), str(slug), str(_result_datetime(connection, created_at)), clips
