@@ -42,6 +42,7 @@ from service.studies.tokens import hash_token, new_token
 __all__ = [
     "AnswerRequest",
     "try_complete",
+    "try_complete_many",
     "try_sign_up",
     "try_sign_ups",
     "try_store_new_answers",
@@ -267,12 +268,37 @@ def try_complete(
         return None
     context, marked = found
     _forget_session(token_hash)  # no more answers (if the commit fails, a miss reads it again)
+    return lane_repo.AfterCommit(_completion(context), marked)
+
+
+def try_complete_many(
+    connection: lane_repo.LaneConnection, tokens: list[str], now: datetime
+) -> list[sessions.Completion | None]:
+    """PostgreSQL: ``try_complete`` for each of ``tokens``, each of a different session, in one
+    statement: per token its completion where its session was marked, None (hand it on)
+    where not. Nothing is left to confirm: the statement is its own transaction."""
+    completions: list[sessions.Completion | None] = [None] * len(tokens)
+    asked = [(index, hash_token(token)) for index, token in enumerate(tokens)
+             if len(token) in sessions.TOKEN_LENGTHS]
+    if not asked:
+        return completions
+    found = lane_repo.complete_sessions(connection, [token_hash for _, token_hash in asked], now)
+    for (index, token_hash), each in zip(asked, found, strict=True):
+        if each is None:
+            continue
+        context, marked = each
+        _forget_session(token_hash)
+        if marked:
+            completions[index] = _completion(context)
+    return completions
+
+
+def _completion(context: lane_repo.CompletionContext) -> sessions.Completion:
     details: dict[str, Any] = {
         "platform": context.platform,
         "assignment_id": context.assignment_id,
         "turk_submit_to": context.turk_submit_to,
     }
-    completion = sessions.completion_for(
+    return sessions.completion_for(
         context.completion_code, context.prolific_completion_url, **details
     )
-    return lane_repo.AfterCommit(completion, marked)

@@ -96,9 +96,12 @@ SIGN_UP_GROUPS_IN_FLIGHT = 2
 # PostgreSQL: the same for answers, each of another session (``LaneDatabase.store_answer``).
 MAX_GROUPED_ANSWERS = 64
 ANSWER_GROUPS_IN_FLIGHT = 3
-# PostgreSQL: the same for the bundles' reads (``LaneDatabase.session_stimuli``).
+# PostgreSQL: the same for the bundles' reads (``LaneDatabase.session_stimuli``) and the
+# completions (``LaneDatabase.complete``).
 MAX_GROUPED_BUNDLES = 64
 BUNDLE_GROUPS_IN_FLIGHT = 2
+MAX_GROUPED_COMPLETIONS = 64
+COMPLETION_GROUPS_IN_FLIGHT = 2
 
 R = TypeVar("R")  # a grouped request
 V = TypeVar("V")  # its result
@@ -182,7 +185,8 @@ class LaneDatabase:
         self.units_committed = 0
         # PostgreSQL: how many groups of each kind ("sign_up", "answer") ran, and how many
         # requests they carried.
-        self.groups_run: dict[str, int] = {"sign_up": 0, "answer": 0, "bundle": 0}
+        self.groups_run: dict[str, int] = {"sign_up": 0, "answer": 0, "bundle": 0,
+                                           "complete": 0}
         self.requests_grouped: dict[str, int] = dict.fromkeys(self.groups_run, 0)
         self.served: dict[str, int] = dict.fromkeys(_ROUTES, 0)
         self.handed_on: dict[str, int] = dict.fromkeys(_ROUTES, 0)
@@ -330,6 +334,17 @@ class LaneDatabase:
                 lambda c: lane_repo.session_stimuli(c, token_hash), write=False
             )
         return await self._grouped(("bundle", ""), _BUNDLE_GROUPS, token_hash)
+
+    async def complete(self, token: str) -> sessions.Completion | None:
+        """The completion of the session of ``token`` (``lane_cases.try_complete``), or None to
+        hand the request on. PostgreSQL: in one statement with the other sessions' that ask
+        while this process' completions are under way, as the answers are."""
+        if not self._awaiting:
+            return await self.run(
+                lambda c: lane_cases.try_complete(c, token, utcnow()), write=True,
+                one_write=True,
+            )
+        return await self._grouped(("complete", ""), _COMPLETE_GROUPS, token)
 
     async def _grouped(
         self, key: tuple[str, str], kind: _GroupKind[R, V], request: R
@@ -581,6 +596,20 @@ _BUNDLE_GROUPS = _GroupKind(MAX_GROUPED_BUNDLES, BUNDLE_GROUPS_IN_FLIGHT, False,
                             lane_repo.sessions_stimuli)
 
 
+def _complete_many(
+    connection: LaneConnection, tokens: list[str]
+) -> list[sessions.Completion | None]:
+    return lane_cases.try_complete_many(connection, tokens, utcnow())
+
+
+def _itself(token: str) -> object:
+    return token
+
+
+_COMPLETE_GROUPS = _GroupKind(MAX_GROUPED_COMPLETIONS, COMPLETION_GROUPS_IN_FLIGHT, False,
+                              _itself, _complete_many)
+
+
 def _finish_unit(
     work: Callable[[LaneConnection], Any],
     connection: LaneConnection,
@@ -708,9 +737,7 @@ class ParticipantLane:
         return LeanJSONResponse(201, _json_bytes(answer_ack(outcome)))
 
     async def _complete(self, database: LaneDatabase, token: str) -> _Response | None:
-        completion = await database.run(
-            lambda c: lane_cases.try_complete(c, token, utcnow()), write=True, one_write=True
-        )
+        completion = await database.complete(token)
         if completion is None:
             return None
         return LeanJSONResponse(200, _json_bytes(completion))

@@ -14,6 +14,7 @@ import json
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import asdict
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
@@ -1128,22 +1129,60 @@ def test_concurrent_bundle_reads_of_a_process_share_one_statement_on_postgres(
 
 
 @pytest.mark.only_database("postgres")
-def test_the_bundles_read_probes_its_tokens_however_it_was_planned(
-    fresh_database_url: str, study_factory: Callable[..., str]
+def test_concurrent_completions_of_a_process_share_one_statement_on_postgres(
+    lane: TestClient, reference: TestClient, slug: str
 ) -> None:
-    """PostgreSQL: the grouped bundle read, planned once and generically by the lane's
-    connections, maybe before the tables have statistics, probes each token's session by
-    index: a few rows of the tokens, participants and trials for two tokens asked about
-    among 3,000 sessions, without statistics and with them."""
-    from service.db.awaiting import connect_awaiting
+    """PostgreSQL: completions asked for together are one statement. It marks exactly the
+    sessions that may complete (every trial answered, in progress): each gets the reference's
+    completion; a session with a trial unanswered, an unknown token and a malformed one are
+    handed on, written nothing; the same session's second completion waits for its first and
+    is handed on too (the reference answers a completed session)."""
+    from service.web.participant_lane import LaneDatabase
+
+    app_state = lane.app.state  # type: ignore[attr-defined]
+    database = LaneDatabase(app_state.engine)
+    people = _sessions_of(lane, slug, "GC", 5)
+    for token, trials in people:
+        for trial in trials[:-1] if token == people[4][0] else trials:  # GC4 leaves one
+            assert _answer(lane, token, trial).status_code == 201
+    tokens = [token for token, _ in people]
+    asked = [*tokens, "x" * len(tokens[0]), "short", tokens[0]]
+
+    async def scenario() -> list[Any]:
+        try:
+            return list(await asyncio.gather(*(database.complete(t) for t in asked)))
+        finally:
+            await database.aclose()
+
+    outcomes = asyncio.run(scenario())
+    assert outcomes[4:] == [None] * 4 and None not in outcomes[:4]
+    assert (database.groups_run["complete"], database.requests_grouped["complete"]) == (2, 8)
+    with app_state.sessionmaker() as db:
+        status = dict(db.execute(select(Participant.worker_id, Participant.status)
+                                 .where(Participant.worker_id.like("GC%"))).all())
+        completed_at = db.scalars(select(Participant.completed_at).where(
+            Participant.worker_id.like("GC%"), Participant.status == "completed")).all()
+    assert status == {"GC0": "completed", "GC1": "completed", "GC2": "completed",
+                      "GC3": "completed", "GC4": "in_progress"}
+    assert len(completed_at) == 4 and None not in completed_at
+    # Each completion is the reference's: a session completed through it gives the same.
+    token, trials = _sessions_of(reference, slug, "GR", 1)[0]
+    for trial in trials:
+        assert _answer(reference, token, trial).status_code == 201
+    expected = reference.post(f"/api/v1/sessions/{token}/complete").json()
+    assert all(asdict(outcome) == expected for outcome in outcomes[:4])
+
+
+def _sessions_in_bulk(database_url: str, study_factory: Callable[..., str]) -> Any:
+    """A fresh database's engine with 3,000 sessions of 3 trials, none answered, each with the
+    token hash 'T' || n."""
     from service.db.engine import make_engine, make_sessionmaker
     from service.db.migrate import migrate
-    from service.db.repositories import lane as lane_repo
 
-    migrate(fresh_database_url)
-    engine = make_engine(fresh_database_url)
-    slug = study_factory(make_sessionmaker(engine), "bundle")
-    with engine.begin() as connection:  # 3,000 sessions of 3 trials, token 'T' || n each
+    migrate(database_url)
+    engine = make_engine(database_url)
+    slug = study_factory(make_sessionmaker(engine), "bulk")
+    with engine.begin() as connection:
         study_id, dataset_id = connection.execute(text(
             "SELECT s.id, d.id FROM study s JOIN dataset d ON d.study_id = s.id"
             " WHERE s.slug = :slug"), {"slug": slug}).one()
@@ -1160,24 +1199,79 @@ def test_the_bundles_read_probes_its_tokens_however_it_was_planned(
             " SELECT p.id, k, 'rating', (SELECT min(id) FROM stimulus"
             "  WHERE dataset_id = :dataset) FROM participant p, generate_series(0, 2) AS k"),
             {"dataset": dataset_id})
+    return engine
+
+
+_ONE_ANSWER = {"participant_id": "{participant}", "trial_id": "{trial}", "token_hash": "'T17'",
+               "ratings": "'{{}}'", "watched_ms": "1", "dropped_frames": "0",
+               "client_shown_at": "NULL", "client_answered_at": "NULL",
+               "attention_passed": "NULL", "received_at": "now()"}
+# Per statement the SQL of its parameters' values; {participant} and {trial} are P17's id and
+# its first trial's, and a grouped statement's arrays hold P17's and an unknown token's.
+_PROBED_STATEMENTS = {
+    "_SESSIONS_STIMULI": {"token_hashes": "ARRAY['T17', 'NEW']"},
+    "_COMPLETE_SESSIONS": {"token_hashes": "ARRAY['T17', 'NEW']", "now": "now()"},
+    "_COMPLETE_SESSION": {"token_hash": "'T17'", "now": "now()"},
+    "_STORE_ANSWER": _ONE_ANSWER,
+    "_STORE_ANSWERS": {f"{name}s": f"ARRAY[{value}, NULL]" if value != "NULL" else "NULL"
+                       for name, value in _ONE_ANSWER.items()}
+    | {"token_hashs": "ARRAY['T17', 'NEW']", "watched_mss": "ARRAY[1, 1]"},
+}
+
+
+@pytest.mark.only_database("postgres")
+@pytest.mark.parametrize("statement", sorted(_PROBED_STATEMENTS))
+def test_a_sessions_statement_probes_its_rows_however_it_was_planned(
+    fresh_database_url: str, study_factory: Callable[..., str], statement: str
+) -> None:
+    """PostgreSQL: the lane's connections plan each statement once, generically, maybe before
+    the tables have statistics. The statements of a session (its bundle's read, its answer,
+    its completion; alone and grouped) must find its rows by key among 3,000 sessions either
+    way: a few rows of the tokens, participants, trials and answers. Without statistics, the
+    completion's update once read every session in progress through the index led by the
+    status."""
+    import re
+
+    from service.db.awaiting import connect_awaiting
+    from service.db.repositories import lane as lane_repo
+
+    engine = _sessions_in_bulk(fresh_database_url, study_factory)
+    with engine.connect() as connection:
+        participant, trial = connection.execute(text(
+            "SELECT p.id, min(t.id) FROM participant p JOIN trial t ON t.participant_id = p.id"
+            " WHERE p.worker_id = 'P17' GROUP BY p.id")).one()
+    values = {name: value.format(participant=participant, trial=trial)
+              for name, value in _PROBED_STATEMENTS[statement].items()}
+    names: list[str] = []
+
+    def number(found: re.Match[str]) -> str:
+        if found.group(1) not in names:
+            names.append(found.group(1))
+        return f"${names.index(found.group(1)) + 1}"
 
     async def touched(analyse: bool) -> int:
         connection = await connect_awaiting(engine, lock_timeout="2s")  # as the lane's
         try:
             if analyse:
                 await connection.raw.execute("ANALYZE")
-            await connection.raw.execute("PREPARE bundles(text[]) AS " + lane_repo
-                                         ._SESSIONS_STIMULI.replace(":token_hashes", "$1"))
+            sql = re.sub(r"(?<!:):([a-z_]+)", number,
+                         lane_repo._sql(connection, getattr(lane_repo, statement)))
+            await connection.raw.execute(f"PREPARE probed AS {sql}")
+            arguments = ", ".join(values[name] for name in names)
+            transaction = connection.raw.transaction()  # rolled back: nothing is kept
+            await transaction.start()
             plan = json.loads(await connection.raw.fetchval(
-                "EXPLAIN (ANALYZE, FORMAT JSON) EXECUTE bundles(ARRAY['T17', 'NEW'])"))
-            return _rows_touched(plan[0]["Plan"], {"session_token", "participant", "trial"})
+                f"EXPLAIN (ANALYZE, FORMAT JSON) EXECUTE probed({arguments})"))
+            await transaction.rollback()
+            return _rows_touched(plan[0]["Plan"],
+                                 {"session_token", "participant", "trial", "answer"})
         finally:
             await connection.aclose()
 
     try:
-        # T17: its token, its participant and its 3 trials; NEW: nothing.
+        # P17: its token, its participant, its 3 trials and its answer; NEW: nothing.
         counts = [asyncio.run(touched(analyse)) for analyse in (False, True)]
-        assert max(counts) <= 5, counts
+        assert max(counts) <= 8, counts
     finally:
         engine.dispose()
 

@@ -49,6 +49,7 @@ __all__ = [
     "StudyRow",
     "add_participants",
     "complete_session",
+    "complete_sessions",
     "session_stimuli",
     "sessions_facts",
     "sign_up_facts",
@@ -82,11 +83,17 @@ _SESSIONS_FACTS = _SESSION_FACTS.replace(
     "k.token_hash = :token_hash", "k.token_hash = ANY(CAST(:token_hashes AS TEXT[]))"
 )
 _RUNNING = ", ".join(f"'{status}'" for status in RUNNING_STATUSES)
+# The statements that update a session's row find it by its id, and only then test that it is
+# still in progress. Written plainly, the test could be served by the index led by the status,
+# and a plan made before the tables had statistics read every session in progress through it
+# (3,000 of 3,000 in the test); the lane's connections keep a plan until the next ANALYZE. Put
+# as IS TRUE, it is the same test, and one that no index serves.
+_STILL_IN_PROGRESS = "(participant.status = 'in_progress') IS TRUE"
 # The reference path's order (service.studies.sessions.submit_answer): the participant's
 # activity first, then the answer; the same lock order on PostgreSQL.
 _TOUCH_RUNNING_SESSION = f"""
 UPDATE participant SET last_active_at = :received_at
-WHERE id = :participant_id AND status = 'in_progress'
+WHERE id = :participant_id AND {_STILL_IN_PROGRESS}
   AND EXISTS (SELECT 1 FROM session_token
               WHERE token_hash = :token_hash AND participant_id = :participant_id)
   AND EXISTS (SELECT 1 FROM study WHERE study.id = participant.study_id
@@ -125,7 +132,9 @@ SELECT (SELECT count(*) FROM inserted), ({_COUNT_ANSWERS})
 # meanwhile gets no answer. The insert joins the update's output by trial, so only an answer
 # whose own check passed can be inserted (an update touches a row once, whichever of two answers
 # of one participant it joined). The count reads the statement's snapshot, from before the
-# insert.
+# insert. The token's and the study's checks are scalar subqueries, each a probe by a unique
+# key: as EXISTS they were flattened into joins, and a plan made without statistics then read
+# every participant of the study (tested).
 _ANSWER_ARRAYS = (
     ("trial_id", "INTEGER"), ("participant_id", "INTEGER"), ("token_hash", "TEXT"),
     ("ratings", "TEXT"), ("watched_ms", "INTEGER"), ("dropped_frames", "INTEGER"),
@@ -140,11 +149,11 @@ WITH incoming AS (
 ), touched AS (
     UPDATE participant SET last_active_at = i.received_at
     FROM incoming i
-    WHERE participant.id = i.participant_id AND participant.status = 'in_progress'
-      AND EXISTS (SELECT 1 FROM session_token k
-                  WHERE k.token_hash = i.token_hash AND k.participant_id = i.participant_id)
-      AND EXISTS (SELECT 1 FROM study WHERE study.id = participant.study_id
-                                        AND study.status IN ({_RUNNING}))
+    WHERE participant.id = i.participant_id AND {_STILL_IN_PROGRESS}
+      AND (SELECT k.participant_id FROM session_token k WHERE k.token_hash = i.token_hash)
+          = i.participant_id
+      AND (SELECT study.status FROM study WHERE study.id = participant.study_id)
+          IN ({_RUNNING})
     RETURNING i.trial_id
 ), inserted AS (
     INSERT INTO {_ANSWER_COLUMNS}
@@ -349,16 +358,27 @@ RETURNING id
 # transaction of its own). The update's conditions are ``_may_complete``'s on the context, and
 # the participant's status once more on its current row, so it marks only a session that the
 # context says may complete and that nothing completed or abandoned meanwhile.
-_COMPLETE_SESSION = f"""
-WITH context AS ({_COMPLETION_CONTEXT}), marked AS (
+_MARK_MAY_COMPLETE = f"""marked AS (
     UPDATE participant SET status = 'completed', completed_at = :now, last_active_at = :now
     FROM context c
-    WHERE participant.id = c.participant_id AND participant.status = 'in_progress'
+    WHERE participant.id = c.participant_id AND {_STILL_IN_PROGRESS}
       AND c.participant_status = 'in_progress' AND c.study_status IN ({_RUNNING})
       AND c.answered >= c.total
     RETURNING participant.id
-)
-SELECT c.*, EXISTS (SELECT 1 FROM marked) FROM context c
+)"""
+_COMPLETE_SESSION = f"""
+WITH context AS ({_COMPLETION_CONTEXT}), {_MARK_MAY_COMPLETE}
+SELECT 1, c.*, EXISTS (SELECT 1 FROM marked) FROM context c
+"""
+# The same for several sessions (a group, ``LaneDatabase.complete``), each token probed by its
+# unique index (a LATERAL with LIMIT 1), its row numbered by its place in the array.
+_COMPLETE_SESSIONS = f"""
+WITH context AS (
+    SELECT h.n, c.*
+    FROM unnest(CAST(:token_hashes AS TEXT[])) WITH ORDINALITY AS h(token_hash, n)
+    CROSS JOIN LATERAL ({_COMPLETION_CONTEXT.replace(":token_hash", "h.token_hash")} LIMIT 1) c
+), {_MARK_MAY_COMPLETE}
+SELECT c.*, c.participant_id IN (SELECT id FROM marked) FROM context c
 """
 # The bundle: a session's clips with what their cache keys need.
 _SESSION_STIMULI = """
@@ -785,19 +805,40 @@ def complete_session(
     called after the commit (False: it was completed or abandoned meanwhile, nothing written).
     None, having written nothing, for an unknown token or a session that may not complete.
     One statement on PostgreSQL (``_COMPLETE_SESSION``), two on SQLite."""
-    stamp = _bind_datetime(connection, now)
     if connection.dialect.name == "postgresql":
-        row = _execute(connection, _COMPLETE_SESSION,
-                       {"token_hash": token_hash, "now": stamp}).fetchone()
-        if row is None:
+        found = complete_sessions(connection, [token_hash], now)[0]
+        if found is None:
             return None
-        context, marked = _completion_context(row), bool(row[11])
-        return (context, lambda: marked) if _may_complete(context) else None
+        context, marked = found
+        return context, lambda: marked
+    stamp = _bind_datetime(connection, now)
     row = _execute(connection, _COMPLETION_CONTEXT, {"token_hash": token_hash}).fetchone()
     if row is None or not _may_complete(context := _completion_context(row)):
         return None
     params = {"participant_id": context.participant_id, "now": stamp}
     return context, _read_later(connection, _execute(connection, _MARK_COMPLETED, params))
+
+
+def complete_sessions(
+    connection: LaneConnection, token_hashes: list[str], now: datetime
+) -> list[tuple[CompletionContext, bool] | None]:
+    """PostgreSQL: ``complete_session`` for each of ``token_hashes``, each of a different
+    session, in one statement (``_COMPLETE_SESSION`` for one, ``_COMPLETE_SESSIONS`` for
+    more): per token its context and whether it was marked (final once the statement has
+    returned: it is its own transaction), or None, having written nothing."""
+    stamp = _bind_datetime(connection, now)
+    if len(token_hashes) == 1:
+        rows = _execute(connection, _COMPLETE_SESSION,
+                        {"token_hash": token_hashes[0], "now": stamp}).fetchall()
+    else:
+        rows = _execute(connection, _COMPLETE_SESSIONS,
+                        {"token_hashes": token_hashes, "now": stamp}).fetchall()
+    found: list[tuple[CompletionContext, bool] | None] = [None] * len(token_hashes)
+    for row in rows:  # (its place from 1, the context's 11 columns, marked)
+        context = _completion_context(row[1:])
+        if _may_complete(context):
+            found[int(row[0]) - 1] = (context, bool(row[12]))
+    return found
 
 
 def _completion_context(row: Any) -> CompletionContext:
