@@ -36,7 +36,9 @@ written nothing. On PostgreSQL each unit of work runs on the event loop on one o
 asyncpg connections (``service.db.awaiting``): every round trip, every wait for a row lock and
 the commit's wait for the WAL suspend that unit alone, and the loop serves the process' other
 requests meanwhile, whether the database is on this machine or another. A study's sign-ups
-there are allocated in groups under one lock (``LaneDatabase.sign_up``).
+there are allocated in groups under one lock (``LaneDatabase.sign_up``), and the answers, the
+bundles' reads and the completions of different sessions that arrive together share one
+statement each (``store_answer``, ``session_stimuli``, ``complete``).
 """
 
 from __future__ import annotations
@@ -109,8 +111,9 @@ V = TypeVar("V")  # its result
 
 @dataclass(eq=False)
 class _GroupQueue(Generic[R, V]):
-    """Requests of one kind (a study's sign-ups, the answers) in this process waiting for
-    their group, and the tasks running the groups (none when none is waiting)."""
+    """Requests of one kind (a study's sign-ups, the answers, the bundles' reads, the
+    completions) in this process waiting for their group, and the tasks running the groups
+    (none when none is waiting)."""
 
     loop: asyncio.AbstractEventLoop
     waiting: list[tuple[R, asyncio.Future[V | None]]] = field(default_factory=list)
@@ -177,14 +180,13 @@ class LaneDatabase:
         self._slots_loop: asyncio.AbstractEventLoop | None = None
         self._closing: set[asyncio.Task[None]] = set()
         self._batch: _SqliteBatch | None = None
-        # PostgreSQL: per group key (a study's sign-ups, the answers), the requests waiting for
-        # its next group (``_grouped``).
+        # PostgreSQL: per group key (a study's sign-ups, the answers, the bundles' reads, the
+        # completions), the requests waiting for its next group (``_grouped``).
         self._group_queues: dict[tuple[str, str], _GroupQueue[Any, Any]] = {}
         # SQLite: how many batches were committed and how many units of work they carried.
         self.batches_committed = 0
         self.units_committed = 0
-        # PostgreSQL: how many groups of each kind ("sign_up", "answer") ran, and how many
-        # requests they carried.
+        # PostgreSQL: how many groups of each kind ran, and how many requests they carried.
         self.groups_run: dict[str, int] = {"sign_up": 0, "answer": 0, "bundle": 0,
                                            "complete": 0}
         self.requests_grouped: dict[str, int] = dict.fromkeys(self.groups_run, 0)
@@ -397,11 +399,14 @@ class LaneDatabase:
                     if not future.done():
                         future.set_result(None)
                 queue.waiting.clear()
+            # No longer in flight, at once. Its done callback (which also covers a task
+            # cancelled before it ran) comes a turn of the loop later, and a request that
+            # arrived in between found every group's task counted, none of them to take it:
+            # it waited for the next request of its kind, for a minute at the end of a run.
+            queue.draining.discard(asyncio.current_task())
             # The last one out drops the queue: a key's queue lives only while it is used (a
             # client posting to many made-up slugs must not grow this dict).
-            if queue.draining <= {asyncio.current_task()} and (
-                self._group_queues.get(key) is queue
-            ):
+            if not queue.draining and self._group_queues.get(key) is queue:
                 del self._group_queues[key]
 
     def _slots_of_this_loop(self) -> asyncio.Semaphore:

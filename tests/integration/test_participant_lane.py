@@ -1277,6 +1277,41 @@ def test_a_sessions_statement_probes_its_rows_however_it_was_planned(
 
 
 @pytest.mark.only_database("postgres")
+def test_a_groups_task_stops_counting_as_in_flight_as_soon_as_it_ends(
+    lane: TestClient, slug: str
+) -> None:
+    """PostgreSQL: a group's task left the count of groups in flight only in its done callback,
+    a turn of the event loop after it ended. When every group's task of a kind ended in one
+    turn, a request that arrived before their callbacks found them all counted and started no
+    task, and none was left to take it: it waited for the next request of its kind, which at
+    the end of a crowd's run never came (its client timed out after a minute). Now a task is
+    uncounted as it ends: by the time its group's results are delivered, it is not in flight."""
+    from service.web.participant_lane import LaneDatabase
+
+    database = LaneDatabase(lane.app.state.engine)  # type: ignore[attr-defined]
+    token_hash = hash_token(_sessions_of(lane, slug, "GT", 1)[0][0])
+
+    async def scenario() -> list[tuple[bool, bool]]:
+        try:
+            first = asyncio.ensure_future(database.session_stimuli(token_hash))
+            await asyncio.sleep(0)  # it waits in the queue; its group's task is created
+            queue = database._group_queues[("bundle", "")]
+            ((_, delivered),) = queue.waiting
+            (task,) = queue.draining
+            seen: list[tuple[bool, bool]] = []
+            # Runs in the turn after the task set this result and ended, before the task's
+            # own done callbacks.
+            delivered.add_done_callback(
+                lambda _: seen.append((task.done(), task in queue.draining)))
+            assert await first is not None
+            return seen
+        finally:
+            await database.aclose()
+
+    assert asyncio.run(scenario()) == [(True, False)]
+
+
+@pytest.mark.only_database("postgres")
 def test_requests_cancelled_while_the_lane_connects_leave_it_its_connections(
     lane: TestClient,
 ) -> None:
