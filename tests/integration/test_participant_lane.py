@@ -809,6 +809,63 @@ def _rows_touched(plan: dict[str, Any], relations: set[str]) -> int:
     return own + sum(_rows_touched(child, relations) for child in plan.get("Plans", []))
 
 
+def _sessions_in_bulk(
+    database_url: str, study_factory: Callable[..., str], count: int
+) -> tuple[Any, int]:
+    """A fresh database's engine and its study's id, with ``count`` sessions in progress (none
+    stale), worker 'P' || n, each with the token hash 'T' || n and 3 trials, none answered."""
+    from service.db.engine import make_engine, make_sessionmaker
+    from service.db.migrate import migrate
+
+    migrate(database_url)
+    engine = make_engine(database_url)
+    slug = study_factory(make_sessionmaker(engine), "bulk")
+    with engine.begin() as connection:
+        study_id, dataset_id = connection.execute(text(
+            "SELECT s.id, d.id FROM study s JOIN dataset d ON d.study_id = s.id"
+            " WHERE s.slug = :slug"), {"slug": slug}).one()
+        connection.execute(text(
+            "INSERT INTO participant (study_id, dataset_id, platform, worker_id, status,"
+            " started_at, last_active_at) SELECT :study, :dataset, 'prolific', 'P' || n,"
+            " 'in_progress', now(), now() FROM generate_series(1, :count) AS n"),
+            {"study": study_id, "dataset": dataset_id, "count": count})
+        connection.execute(text(
+            "INSERT INTO session_token (participant_id, token_hash, created_at)"
+            " SELECT id, 'T' || substr(worker_id, 2), now() FROM participant"))
+        connection.execute(text(
+            "INSERT INTO trial (participant_id, position, kind, stimulus_id)"
+            " SELECT p.id, k, 'rating', (SELECT min(id) FROM stimulus"
+            "  WHERE dataset_id = :dataset) FROM participant p, generate_series(0, 2) AS k"),
+            {"dataset": dataset_id})
+    return engine, int(study_id)
+
+
+def _rows_read_as_planned(
+    engine: Any, prepare: str, execute: str, relations: set[str]
+) -> list[int]:
+    """The rows of ``relations`` that ``execute`` (an EXECUTE of the statement ``prepare``
+    prepares) reads, planned as the lane's connections plan (generic plans; PREPARE over the
+    simple protocol): first without statistics, then after ANALYZE. Each run is rolled back."""
+    from service.db.awaiting import connect_awaiting
+
+    async def rows_read(analyse: bool) -> int:
+        connection = await connect_awaiting(engine, lock_timeout="2s")
+        try:
+            if analyse:
+                await connection.raw.execute("ANALYZE")
+            await connection.raw.execute(prepare)
+            transaction = connection.raw.transaction()
+            await transaction.start()
+            plan = json.loads(await connection.raw.fetchval(
+                f"EXPLAIN (ANALYZE, FORMAT JSON) {execute}"))
+            await transaction.rollback()
+            return _rows_touched(plan[0]["Plan"], relations)
+        finally:
+            await connection.aclose()
+
+    return [asyncio.run(rows_read(analyse)) for analyse in (False, True)]
+
+
 @pytest.mark.only_database("postgres")
 def test_a_sign_ups_lookups_probe_the_participants_however_they_were_planned(
     fresh_database_url: str, study_factory: Callable[..., str]
@@ -819,43 +876,16 @@ def test_a_sign_ups_lookups_probe_the_participants_however_they_were_planned(
     progress, in a study of 5,000 either way: without statistics the worker probe once took the
     other index led by the study and filtered all of them (before migration 0007), and with
     them the stale check was planned as a scan of them all."""
-    from service.db.awaiting import connect_awaiting
-    from service.db.engine import make_engine, make_sessionmaker
-    from service.db.migrate import migrate
     from service.db.repositories import lane as lane_repo
 
-    migrate(fresh_database_url)
-    engine = make_engine(fresh_database_url)
-    slug = study_factory(make_sessionmaker(engine), "probe")
-    with engine.begin() as connection:  # 5,000 sessions in progress, none stale
-        study_id, dataset_id = connection.execute(text(
-            "SELECT s.id, d.id FROM study s JOIN dataset d ON d.study_id = s.id"
-            " WHERE s.slug = :slug"), {"slug": slug}).one()
-        connection.execute(text(
-            "INSERT INTO participant (study_id, dataset_id, platform, worker_id, status,"
-            " started_at, last_active_at) SELECT :study, :dataset, 'prolific', 'P' || n,"
-            " 'in_progress', now(), now() FROM generate_series(1, 5000) AS n"),
-            {"study": study_id, "dataset": dataset_id})
-
-    async def touched(analyse: bool) -> int:
-        # A connection as the lane's (generic plans); PREPARE over the simple protocol.
-        connection = await connect_awaiting(engine, lock_timeout="2s")
-        try:
-            if analyse:
-                await connection.raw.execute("ANALYZE participant")
-            await connection.raw.execute(
-                "PREPARE lookups(integer, text[], text[], timestamptz) AS "
-                + lane_repo._lookups_in_function)
-            plan = json.loads(await connection.raw.fetchval(
-                f"EXPLAIN (ANALYZE, FORMAT JSON) EXECUTE lookups({study_id}, "
-                "ARRAY['prolific', 'prolific'], ARRAY['NEW', 'P3'], now() - interval '1 hour')"))
-            return _rows_touched(plan[0]["Plan"], {"participant"})
-        finally:
-            await connection.aclose()
-
+    engine, study_id = _sessions_in_bulk(fresh_database_url, study_factory, 5000)
     try:
         # P3 is found, NEW is not, and the oldest session in progress is read.
-        counts = [asyncio.run(touched(analyse)) for analyse in (False, True)]
+        counts = _rows_read_as_planned(
+            engine, "PREPARE probed(integer, text[], text[], timestamptz) AS "
+            + lane_repo._lookups_in_function,
+            f"EXECUTE probed({study_id}, ARRAY['prolific', 'prolific'], ARRAY['NEW', 'P3'],"
+            " now() - interval '1 hour')", {"participant"})
         assert max(counts) <= 3, counts
     finally:
         engine.dispose()
@@ -1173,35 +1203,6 @@ def test_concurrent_completions_of_a_process_share_one_statement_on_postgres(
     assert all(asdict(outcome) == expected for outcome in outcomes[:4])
 
 
-def _sessions_in_bulk(database_url: str, study_factory: Callable[..., str]) -> Any:
-    """A fresh database's engine with 3,000 sessions of 3 trials, none answered, each with the
-    token hash 'T' || n."""
-    from service.db.engine import make_engine, make_sessionmaker
-    from service.db.migrate import migrate
-
-    migrate(database_url)
-    engine = make_engine(database_url)
-    slug = study_factory(make_sessionmaker(engine), "bulk")
-    with engine.begin() as connection:
-        study_id, dataset_id = connection.execute(text(
-            "SELECT s.id, d.id FROM study s JOIN dataset d ON d.study_id = s.id"
-            " WHERE s.slug = :slug"), {"slug": slug}).one()
-        connection.execute(text(
-            "INSERT INTO participant (study_id, dataset_id, platform, worker_id, status,"
-            " started_at, last_active_at) SELECT :study, :dataset, 'prolific', 'P' || n,"
-            " 'in_progress', now(), now() FROM generate_series(1, 3000) AS n"),
-            {"study": study_id, "dataset": dataset_id})
-        connection.execute(text(
-            "INSERT INTO session_token (participant_id, token_hash, created_at)"
-            " SELECT id, 'T' || substr(worker_id, 2), now() FROM participant"))
-        connection.execute(text(
-            "INSERT INTO trial (participant_id, position, kind, stimulus_id)"
-            " SELECT p.id, k, 'rating', (SELECT min(id) FROM stimulus"
-            "  WHERE dataset_id = :dataset) FROM participant p, generate_series(0, 2) AS k"),
-            {"dataset": dataset_id})
-    return engine
-
-
 _ONE_ANSWER = {"participant_id": "{participant}", "trial_id": "{trial}", "token_hash": "'T17'",
                "ratings": "'{{}}'", "watched_ms": "1", "dropped_frames": "0",
                "client_shown_at": "NULL", "client_answered_at": "NULL",
@@ -1232,16 +1233,14 @@ def test_a_sessions_statement_probes_its_rows_however_it_was_planned(
     status."""
     import re
 
-    from service.db.awaiting import connect_awaiting
     from service.db.repositories import lane as lane_repo
 
-    engine = _sessions_in_bulk(fresh_database_url, study_factory)
+    engine, _ = _sessions_in_bulk(fresh_database_url, study_factory, 3000)
     with engine.connect() as connection:
         participant, trial = connection.execute(text(
             "SELECT p.id, min(t.id) FROM participant p JOIN trial t ON t.participant_id = p.id"
             " WHERE p.worker_id = 'P17' GROUP BY p.id")).one()
-    values = {name: value.format(participant=participant, trial=trial)
-              for name, value in _PROBED_STATEMENTS[statement].items()}
+        sql = lane_repo._sql(connection, getattr(lane_repo, statement))
     names: list[str] = []
 
     def number(found: re.Match[str]) -> str:
@@ -1249,28 +1248,15 @@ def test_a_sessions_statement_probes_its_rows_however_it_was_planned(
             names.append(found.group(1))
         return f"${names.index(found.group(1)) + 1}"
 
-    async def touched(analyse: bool) -> int:
-        connection = await connect_awaiting(engine, lock_timeout="2s")  # as the lane's
-        try:
-            if analyse:
-                await connection.raw.execute("ANALYZE")
-            sql = re.sub(r"(?<!:):([a-z_]+)", number,
-                         lane_repo._sql(connection, getattr(lane_repo, statement)))
-            await connection.raw.execute(f"PREPARE probed AS {sql}")
-            arguments = ", ".join(values[name] for name in names)
-            transaction = connection.raw.transaction()  # rolled back: nothing is kept
-            await transaction.start()
-            plan = json.loads(await connection.raw.fetchval(
-                f"EXPLAIN (ANALYZE, FORMAT JSON) EXECUTE probed({arguments})"))
-            await transaction.rollback()
-            return _rows_touched(plan[0]["Plan"],
-                                 {"session_token", "participant", "trial", "answer"})
-        finally:
-            await connection.aclose()
-
+    sql = re.sub(r"(?<!:):([a-z_]+)", number, sql)
+    values = {name: value.format(participant=participant, trial=trial)
+              for name, value in _PROBED_STATEMENTS[statement].items()}
     try:
         # P17: its token, its participant, its 3 trials and its answer; NEW: nothing.
-        counts = [asyncio.run(touched(analyse)) for analyse in (False, True)]
+        counts = _rows_read_as_planned(
+            engine, f"PREPARE probed AS {sql}",
+            f"EXECUTE probed({', '.join(values[name] for name in names)})",
+            {"session_token", "participant", "trial", "answer"})
         assert max(counts) <= 8, counts
     finally:
         engine.dispose()
