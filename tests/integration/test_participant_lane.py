@@ -1301,7 +1301,7 @@ def test_a_groups_task_stops_counting_as_in_flight_as_soon_as_it_ends(
 def test_requests_cancelled_while_the_lane_connects_leave_it_its_connections(
     lane: TestClient,
 ) -> None:
-    """PostgreSQL: a unit of work runs in its request's task (a completion, a resume's read),
+    """PostgreSQL: a unit of work runs in its request's task (a clip's lookup, for one),
     which the server may cancel, also while the lane opens a connection for it. Each such
     cancellation gives its connection's slot back: more cancellations than slots leave the lane
     able to serve the next request."""
