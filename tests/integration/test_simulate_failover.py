@@ -33,10 +33,11 @@ def _kill_once_answers_are_stored(
     a fixed delay, and then nothing was killed mid-run.
     """
     engine = make_engine(database_url)
+    sessions = make_sessionmaker(engine)
     try:
         deadline = time.monotonic() + 60.0
         while not stop.is_set() and time.monotonic() < deadline:
-            with session_scope(make_sessionmaker(engine), write=False) as session:
+            with session_scope(sessions, write=False) as session:
                 if (session.scalar(select(func.count(Answer.id))) or 0) >= KILL_AFTER_ANSWERS:
                     server.kill()
                     return

@@ -863,7 +863,7 @@ def session_stimuli(connection: LaneConnection, token_hash: str) -> SessionStimu
     """``(study status, slug, str(created_at), [(stimulus id, gait id), ...])`` of a session's
     trials in order; None for an unknown token (or a session without trials)."""
     rows = _execute(connection, _SESSION_STIMULI, {"token_hash": token_hash}).fetchall()
-    return _session_stimuli(connection, rows, 0)
+    return _session_stimuli(connection, rows)
 
 
 def sessions_stimuli(
@@ -875,14 +875,14 @@ def sessions_stimuli(
         return [session_stimuli(connection, token_hash) for token_hash in token_hashes]
     rows_of: list[list[Any]] = [[] for _ in token_hashes]
     for row in _execute(connection, _SESSIONS_STIMULI, {"token_hashes": token_hashes}).fetchall():
-        rows_of[int(row[0]) - 1].append(row)
-    return [_session_stimuli(connection, rows, 1) for rows in rows_of]
+        rows_of[int(row[0]) - 1].append(row[1:])  # (its place from 1, _SESSION_STIMULI's row)
+    return [_session_stimuli(connection, rows) for rows in rows_of]
 
 
-def _session_stimuli(connection: LaneConnection, rows: list[Any], at: int) -> SessionStimuli | None:
-    # ``rows``' columns from ``at`` on: study status, slug, created_at, stimulus id, gait id.
+def _session_stimuli(connection: LaneConnection, rows: list[Any]) -> SessionStimuli | None:
+    # ``_SESSION_STIMULI``'s rows: study status, slug, created_at, stimulus id, gait id.
     if not rows:
         return None
-    status, slug, created_at = rows[0][at], rows[0][at + 1], rows[0][at + 2]
-    clips = [(int(r[at + 3]), str(r[at + 4])) for r in rows]
+    status, slug, created_at = rows[0][0], rows[0][1], rows[0][2]
+    clips = [(int(r[3]), str(r[4])) for r in rows]
     return str(status), str(slug), str(_result_datetime(connection, created_at)), clips
