@@ -25,7 +25,7 @@ from __future__ import annotations
 import threading
 from collections import Counter
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import datetime
 from typing import Any
 
 import orjson
@@ -77,15 +77,14 @@ def try_sign_ups(
             continue  # the reference answers it
     if not candidates:
         return views
-    study = lane_repo.study_for_sign_up(connection, slug)
-    if study is None or study.status != StudyStatus.OPEN.value:
-        return None
-    facts = lane_repo.sign_up_facts(
-        connection, study, [(sign_up.platform, worker) for _, sign_up, worker in candidates],
-        now - timedelta(seconds=study.abandon_after_s),
+    found = lane_repo.study_and_sign_up_facts(
+        connection, slug, [(sign_up.platform, worker) for _, sign_up, worker in candidates], now
     )
+    if found is None:
+        return None
+    study, facts = found
     if facts.study_status != StudyStatus.OPEN.value:
-        return None  # closed or paused meanwhile: the reference says so
+        return None  # not open (closed, paused, a draft): the reference says so
     if facts.has_stale_sessions:
         return None  # the reference releases them first
     checks = list(study.attention_checks)

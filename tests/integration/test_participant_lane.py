@@ -718,11 +718,12 @@ def test_a_connection_that_breaks_before_an_expected_error_is_dropped_not_kept(
 def test_a_sign_up_locks_the_study_only_for_its_facts_and_its_writes(
     lane: TestClient, slug: str, database_kind: str
 ) -> None:
-    """The lane reads the study without locking it; ``sign_up_facts`` then locks its row on
-    PostgreSQL (another transaction cannot take it until the unit of work ends) and reports the
-    status read under the lock, so a study closed between the two reads gets no allocation: the
-    sign-up is handed on. A sign-up's writes are then one statement on PostgreSQL: the
-    participant, token, trials and counters all appear together."""
+    """On PostgreSQL the lane reads the study under its row lock, with the facts
+    (``study_and_sign_up_facts``): another transaction cannot take the lock until the unit of
+    work ends, and the status read is the one committed last, so a study closed before the
+    lock was granted gets no allocation: the sign-up is handed on. A sign-up's writes are then
+    one statement on PostgreSQL: the participant, token, trials and counters all appear
+    together."""
     from service.db.repositories import lane as lane_repo
     from service.studies import lane as lane_cases
     from service.studies import sessions
@@ -731,15 +732,15 @@ def test_a_sign_up_locks_the_study_only_for_its_facts_and_its_writes(
     postgres = database_kind == "postgres"
     app_state = lane.app.state  # type: ignore[attr-defined]
     database = LaneDatabase(app_state.engine)
-    cutoff = datetime.now(UTC) - timedelta(hours=1)
     observed: dict[str, Any] = {}
 
     def close_then_read(connection: Any) -> None:
-        study = lane_repo.study_for_sign_up(connection, slug)
-        assert study is not None and study.status == "open"
         _set_status(app_state, slug, "closed")  # the researcher closes it meanwhile
-        facts = lane_repo.sign_up_facts(connection, study, [("prolific", "LOCKED")], cutoff)
-        observed["status"] = facts.study_status
+        found = lane_repo.study_and_sign_up_facts(connection, slug, [("prolific", "LOCKED")],
+                                                  datetime.now(UTC))
+        assert found is not None
+        study, facts = found
+        observed["status"] = (study.status, facts.study_status)
         with app_state.engine.connect() as other:  # the row is this unit's until it ends
             other.execute(text("SET lock_timeout = '50ms'"))
             try:
@@ -770,7 +771,7 @@ def test_a_sign_up_locks_the_study_only_for_its_facts_and_its_writes(
 
     closed, opened = asyncio.run(scenario())
     if postgres:
-        assert observed == {"status": "closed", "other_locked": False}
+        assert observed == {"status": ("closed", "closed"), "other_locked": False}
     assert closed is None  # the closed study: handed on, nothing written
     assert opened is not None and len(opened.trials) == 4  # 3 gaits and the attention check
     with app_state.sessionmaker() as db:
@@ -883,7 +884,7 @@ def test_a_sign_ups_lookups_probe_the_participants_however_they_were_planned(
         # P3 is found, NEW is not, and the oldest session in progress is read.
         counts = _rows_read_as_planned(
             engine, "PREPARE probed(integer, text[], text[], timestamptz) AS "
-            + lane_repo._lookups_in_function,
+            + lane_repo._sign_up_lookups("$1", "$2", "$3", "$4"),
             f"EXECUTE probed({study_id}, ARRAY['prolific', 'prolific'], ARRAY['NEW', 'P3'],"
             " now() - interval '1 hour')", {"participant"})
         assert max(counts) <= 3, counts
@@ -895,18 +896,18 @@ def test_a_sign_ups_lookups_probe_the_participants_however_they_were_planned(
 def test_a_sign_up_that_waited_for_the_lock_counts_what_the_holder_allocated(
     lane: TestClient, slug: str
 ) -> None:
-    """PostgreSQL: the lock and the facts are one round trip, and the facts must still be read
-    after the lock is granted, with a snapshot that sees what the previous holder committed.
-    Another transaction holds the study's row; once the lane's sign-up waits for it, that
-    transaction raises a counter and commits. A single statement would have read the counts
-    with its snapshot from before it waited; the lane's facts must include the raise."""
+    """PostgreSQL: the lock, the study and the facts are one round trip, and the study and the
+    facts must still be read after the lock is granted, with a snapshot that sees what the
+    previous holder committed. Another transaction holds the study's row; once the lane's
+    sign-up waits for it, that transaction renames the study, raises a counter and commits. A
+    single statement would have read the counts with its snapshot from before it waited; the
+    lane's study must have the new title and its facts the raise."""
     from service.db.repositories import lane as lane_repo
     from service.web.participant_lane import LaneDatabase
 
     app_state = lane.app.state  # type: ignore[attr-defined]
     engine = app_state.engine
     database = LaneDatabase(engine)
-    cutoff = datetime.now(UTC) - timedelta(hours=1)
     locked, errors = threading.Event(), []
 
     def hold_the_lock_then_allocate() -> None:
@@ -922,6 +923,8 @@ def test_a_sign_up_that_waited_for_the_lock_counts_what_the_holder_allocated(
                     assert time.monotonic() < deadline, "the lane never waited for the lock"
                     watcher.rollback()
                     time.sleep(0.01)
+                holder.execute(text("UPDATE study SET title = 'Renamed' WHERE slug = :s"),
+                               {"s": slug})
                 holder.execute(text(
                     "UPDATE stimulus_allocation SET n_allocated = n_allocated + 5 WHERE"
                     " stimulus_id = (SELECT min(a.stimulus_id) FROM stimulus_allocation a"
@@ -932,9 +935,10 @@ def test_a_sign_up_that_waited_for_the_lock_counts_what_the_holder_allocated(
             locked.set()
 
     def read_facts(connection: Any) -> Any:
-        study = lane_repo.study_for_sign_up(connection, slug)
-        assert study is not None
-        return lane_repo.sign_up_facts(connection, study, [("prolific", "WAITED")], cutoff)
+        found = lane_repo.study_and_sign_up_facts(connection, slug, [("prolific", "WAITED")],
+                                                  datetime.now(UTC))
+        assert found is not None
+        return found
 
     async def scenario() -> Any:
         try:
@@ -945,10 +949,10 @@ def test_a_sign_up_that_waited_for_the_lock_counts_what_the_holder_allocated(
     holder = threading.Thread(target=hold_the_lock_then_allocate)
     holder.start()
     assert locked.wait(10)
-    facts = asyncio.run(scenario())
+    study, facts = asyncio.run(scenario())
     holder.join(10)
     assert not errors, errors
-    assert facts.study_status == "open"
+    assert (study.title, facts.study_status) == ("Renamed", "open")
     assert sorted(n for _, _, n in facts.counts)[-1] == 5, facts.counts
 
 

@@ -14,8 +14,8 @@ statement is one round trip, so these functions send as few as the rules allow. 
 writing statement that also checks the session (whose facts a process keeps from the sign-up, or
 reads at the first answer it sees), a completion is one statement that reads its context and
 marks it, and neither needs a transaction of its own (``LaneDatabase.run``'s ``one_write``). A
-group of sign-ups (those of one process waiting for the same study) reads the study, then locks
-its row and reads the four facts in one round trip (a function in ``pg_temp``), and writes the
+group of sign-ups (those of one process waiting for the same study) locks the study's row and
+reads it with the four facts in one round trip (a function in ``pg_temp``), and writes the
 participants, their tokens, their trials and the counters in one statement: the study's sign-ups
 queue on that lock, which is held for the facts' answer, the writes and the commit, where one
 statement per table held it for ten round trips per sign-up. On SQLite every statement runs
@@ -28,7 +28,7 @@ import json
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime
+from datetime import datetime, timedelta
 from typing import Any, Generic, TypeVar
 
 import orjson
@@ -52,10 +52,10 @@ __all__ = [
     "complete_sessions",
     "session_stimuli",
     "sessions_facts",
-    "sign_up_facts",
     "stimulus_cache_key",
     "store_new_answer",
     "store_new_answers",
+    "study_and_sign_up_facts",
     "study_for_sign_up",
 ]
 
@@ -174,10 +174,10 @@ SELECT s.status, s.slug, s.created_at, m.gait_id
 FROM stimulus m JOIN study s ON s.id = m.study_id
 WHERE m.id = :stimulus_id
 """
-# Sign-up. PostgreSQL serialises allocations on the study's row (as require_study does), locked
-# only once the study is known, with the facts read under it (``_CREATE_SIGN_UP_FACTS``), and
-# held for the one statement of every write and the commit. SQLite's unit of work already holds
-# the database's write lock.
+# Sign-up. PostgreSQL serialises allocations on the study's row (as require_study does), read
+# with the facts under its lock (``_CREATE_SIGN_UP_FACTS``), which is held for the one statement
+# of every write and the commit. SQLite's unit of work already holds the database's write lock,
+# and reads the study (``_STUDY``) and the facts one statement each.
 _STUDY = """
 SELECT id, slug, title, description, status, consent_text, instructions_text, items,
        attention_checks, abandon_after_s
@@ -224,38 +224,56 @@ SELECT ({_EXISTING_WORKERS}),
                              ORDER BY stimulus_id) AS TEXT)
         FROM stimulus_allocation WHERE study_id = :study_id)
 """
-# ... and the lock with them, in one round trip. A study's sign-ups queue on the lock (each holds
-# it until its commit), and every round trip under it also waits for a busy event loop to resume
-# the unit of work: lock, facts, writes and commit held it for about 10 ms under load. The lookups
-# must see every allocation committed before the lock was granted; one SQL statement reads with
-# the snapshot taken before it waited, but each statement of a VOLATILE PL/pgSQL function takes a
-# fresh one. So a function locks the row, then runs the lookups: created per connection in pg_temp
+# ... and the study with them, read under its lock, in one round trip. A study's sign-ups queue
+# on the lock (each holds it until its commit), and every round trip under it also waits for a
+# busy event loop to resume the unit of work: lock, facts, writes and commit held it for about
+# 10 ms under load. The lookups must see every allocation committed before the lock was granted;
+# one SQL statement reads with the snapshot taken before it waited, but each statement of a
+# VOLATILE PL/pgSQL function takes a fresh one. So a function locks the study's row, found by
+# its slug (the columns a sign-up needs come with it: one round trip, where reading the study
+# first cost another), then runs the lookups: created per connection in pg_temp
 # (``POSTGRES_CONNECTION_SETUP``) from the same SQL, so there is no schema object to migrate and
-# no second copy of the lookups. No row when the study is gone.
-_SIGN_UP_FACTS_PARAMETERS = {":study_id": "$1", ":platforms": "$2", ":worker_ids": "$3",
-                             ":cutoff": "$4"}
-_lookups_in_function = _SIGN_UP_FACTS
-for _name, _position in _SIGN_UP_FACTS_PARAMETERS.items():
-    _lookups_in_function = _lookups_in_function.replace(_name, _position)
+# no second copy of the lookups. No row when there is no such study.
+
+
+def _sign_up_lookups(study_id: str, platforms: str, worker_ids: str, cutoff: str) -> str:
+    """``_SIGN_UP_FACTS`` with these SQL expressions for its parameters."""
+    text = _SIGN_UP_FACTS
+    for name, value in ((":study_id", study_id), (":platforms", platforms),
+                        (":worker_ids", worker_ids), (":cutoff", cutoff)):
+        text = text.replace(name, value)
+    return text
+
+
 _CREATE_SIGN_UP_FACTS = f"""
-CREATE FUNCTION pg_temp.lane_sign_up_facts(integer, text[], text[], timestamptz)
-RETURNS TABLE (out_status text, out_workers text, out_has_stale boolean,
-               out_datasets text, out_counts text)
+CREATE FUNCTION pg_temp.lane_sign_up_facts(text, text[], text[], timestamptz)
+RETURNS TABLE (out_id integer, out_slug text, out_title text, out_description text,
+               out_status text, out_consent_text text, out_instructions_text text,
+               out_items text, out_attention_checks text, out_abandon_after_s integer,
+               out_workers text, out_has_stale boolean, out_datasets text, out_counts text)
 LANGUAGE plpgsql VOLATILE AS $function$
 #variable_conflict use_column
 DECLARE
-    locked text;
+    locked record;
 BEGIN
-    SELECT status INTO locked FROM study WHERE id = $1 FOR UPDATE;
+    SELECT id, CAST(slug AS TEXT) AS slug, CAST(title AS TEXT) AS title, description,
+           CAST(status AS TEXT) AS status, consent_text, instructions_text,
+           CAST(items AS TEXT) AS items, CAST(attention_checks AS TEXT) AS attention_checks,
+           abandon_after_s
+    INTO locked FROM study WHERE slug = $1 FOR UPDATE;
     IF NOT FOUND THEN
         RETURN;
     END IF;
-    RETURN QUERY SELECT locked, facts.* FROM ({_lookups_in_function}) AS facts;
+    RETURN QUERY SELECT locked.id, locked.slug, locked.title, locked.description, locked.status,
+                        locked.consent_text, locked.instructions_text, locked.items,
+                        locked.attention_checks, locked.abandon_after_s, facts.*
+    FROM ({_sign_up_lookups("locked.id", "$2", "$3",
+                            "($4 - make_interval(secs => locked.abandon_after_s))")}) AS facts;
 END
 $function$
 """
 _LOCKED_SIGN_UP_FACTS = (
-    "SELECT * FROM pg_temp.lane_sign_up_facts(:study_id, :platforms, :worker_ids, :cutoff)"
+    "SELECT * FROM pg_temp.lane_sign_up_facts(:slug, :platforms, :worker_ids, :now)"
 )
 # What every lane connection to PostgreSQL runs once, when it is opened.
 POSTGRES_CONNECTION_SETUP = (_CREATE_SIGN_UP_FACTS,)
@@ -606,10 +624,13 @@ class StudyRow:
 
 
 def study_for_sign_up(connection: LaneConnection, slug: str) -> StudyRow | None:
-    """Study ``slug``, or None if there is none (not locked: ``sign_up_facts`` locks it)."""
+    """Study ``slug``, or None if there is none (not locked)."""
     row = _execute(connection, _STUDY, {"slug": slug}).fetchone()
-    if row is None:
-        return None
+    return None if row is None else _study_row(row)
+
+
+def _study_row(row: Any) -> StudyRow:
+    # ``_STUDY``'s columns, in its order.
     return StudyRow(
         id=int(row[0]), slug=str(row[1]), title=str(row[2]), description=str(row[3]),
         status=str(row[4]), consent_text=str(row[5]), instructions_text=str(row[6]),
@@ -635,50 +656,54 @@ class SignUpFacts:
     study_status: str | None
 
 
-def sign_up_facts(
-    connection: LaneConnection, study: StudyRow, workers: list[tuple[str, str]], cutoff: datetime
-) -> SignUpFacts:
-    """The four lookups of sign-ups to ``study`` by ``workers`` (``(platform, worker_id)``),
-    under the allocation lock.
+def study_and_sign_up_facts(
+    connection: LaneConnection, slug: str, workers: list[tuple[str, str]], now: datetime
+) -> tuple[StudyRow, SignUpFacts] | None:
+    """Study ``slug`` and the four lookups of sign-ups to it by ``workers`` (``(platform,
+    worker_id)``) at ``now``, under the allocation lock; None if there is no such study.
 
-    PostgreSQL: locks the study's row (held until the unit of work ends), then reads the study's
-    status and the four lookups, in one round trip (``_CREATE_SIGN_UP_FACTS``). SQLite: the
-    unit of work has held the database's write lock since it began, so the status read with
-    ``study`` is current."""
-    study_id = study.id
+    PostgreSQL: locks the study's row (held until the unit of work ends), then reads the study
+    and the four lookups, in one round trip (``_CREATE_SIGN_UP_FACTS``). SQLite: the unit of
+    work has held the database's write lock since it began, so the study and the lookups are
+    read one after another."""
     if connection.dialect.name == "postgresql":
         row = _execute(connection, _LOCKED_SIGN_UP_FACTS, {
-            "study_id": study_id,
+            "slug": slug,
             "platforms": [platform for platform, _ in workers],
             "worker_ids": [worker_id for _, worker_id in workers],
-            "cutoff": _bind_datetime(connection, cutoff),
+            "now": _bind_datetime(connection, now),
         }).fetchone()
         if row is None:
-            return SignUpFacts(frozenset(), False, [], [], None)
-        return SignUpFacts(
-            existing_workers=frozenset((str(p), str(w)) for p, w in _json(row[1]) or []),
-            has_stale_sessions=bool(row[2]),
-            datasets=[(int(d), str(name), int(k)) for d, name, k in _json(row[3]) or []],
-            counts=[(int(d), int(m), int(n)) for d, m, n in _json(row[4]) or []],
-            study_status=str(row[0]),
+            return None
+        study = _study_row(row)
+        return study, SignUpFacts(
+            existing_workers=frozenset((str(p), str(w)) for p, w in _json(row[10]) or []),
+            has_stale_sessions=bool(row[11]),
+            datasets=[(int(d), str(name), int(k)) for d, name, k in _json(row[12]) or []],
+            counts=[(int(d), int(m), int(n)) for d, m, n in _json(row[13]) or []],
+            study_status=study.status,
         )
+    found = study_for_sign_up(connection, slug)
+    if found is None:
+        return None
+    study_id = found.id
+    cutoff = _bind_datetime(connection, now - timedelta(seconds=found.abandon_after_s))
     existing = frozenset(
         (platform, worker_id) for platform, worker_id in workers
         if _execute(connection, _HAS_WORKER, {
             "study_id": study_id, "platform": platform, "worker_id": worker_id,
         }).fetchone() is not None
     )
-    stale = _execute(connection, _HAS_STALE,
-                     {"study_id": study_id, "cutoff": _bind_datetime(connection, cutoff)})
+    stale = _execute(connection, _HAS_STALE, {"study_id": study_id, "cutoff": cutoff})
     datasets = _execute(connection, _DATASETS, {"study_id": study_id})
     counts = _execute(connection, _COUNTS, {"study_id": study_id})
-    return SignUpFacts(
+    return found, SignUpFacts(
         existing_workers=existing,
         has_stale_sessions=stale.fetchone() is not None,
         datasets=[(int(d), str(name), int(k)) for d, name, k in datasets.fetchall()],
         # Integer columns come back as ints from sqlite3: the rows as they are.
         counts=counts.fetchall(),
-        study_status=study.status,
+        study_status=found.status,
     )
 
 
