@@ -652,8 +652,8 @@ class SignUpFacts:
     datasets: list[tuple[int, str, int]]
     # ``(dataset_id, stimulus_id, n_allocated)`` of every gait of the study.
     counts: list[tuple[int, int, int]]
-    # The study's status under the allocation lock (None: the study is gone).
-    study_status: str | None
+    # The study's status under the allocation lock.
+    study_status: str
 
 
 def study_and_sign_up_facts(
