@@ -735,7 +735,7 @@ def test_a_sign_up_locks_the_study_only_for_its_facts_and_its_writes(
     observed: dict[str, Any] = {}
 
     def close_then_read(connection: Any) -> None:
-        _set_status(app_state, slug, "closed")  # the researcher closes it meanwhile
+        _set_status(app_state, slug, "closed")  # the researcher closes it first
         found = lane_repo.study_and_sign_up_facts(connection, slug, [("prolific", "LOCKED")],
                                                   datetime.now(UTC))
         assert found is not None
