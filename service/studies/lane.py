@@ -83,7 +83,7 @@ def try_sign_ups(
     if found is None:
         return None
     study, facts = found
-    if facts.study_status != StudyStatus.OPEN.value:
+    if study.status != StudyStatus.OPEN.value:
         return None  # not open (closed, paused, a draft): the reference says so
     if facts.has_stale_sessions:
         return None  # the reference releases them first

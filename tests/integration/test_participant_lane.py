@@ -739,8 +739,7 @@ def test_a_sign_up_locks_the_study_only_for_its_facts_and_its_writes(
         found = lane_repo.study_and_sign_up_facts(connection, slug, [("prolific", "LOCKED")],
                                                   datetime.now(UTC))
         assert found is not None
-        study, facts = found
-        observed["status"] = (study.status, facts.study_status)
+        observed["status"] = found[0].status
         with app_state.engine.connect() as other:  # the row is this unit's until it ends
             other.execute(text("SET lock_timeout = '50ms'"))
             try:
@@ -771,7 +770,7 @@ def test_a_sign_up_locks_the_study_only_for_its_facts_and_its_writes(
 
     closed, opened = asyncio.run(scenario())
     if postgres:
-        assert observed == {"status": ("closed", "closed"), "other_locked": False}
+        assert observed == {"status": "closed", "other_locked": False}
     assert closed is None  # the closed study: handed on, nothing written
     assert opened is not None and len(opened.trials) == 4  # 3 gaits and the attention check
     with app_state.sessionmaker() as db:
@@ -952,7 +951,7 @@ def test_a_sign_up_that_waited_for_the_lock_counts_what_the_holder_allocated(
     study, facts = asyncio.run(scenario())
     holder.join(10)
     assert not errors, errors
-    assert (study.title, facts.study_status) == ("Renamed", "open")
+    assert (study.title, study.status) == ("Renamed", "open")
     assert sorted(n for _, _, n in facts.counts)[-1] == 5, facts.counts
 
 

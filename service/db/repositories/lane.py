@@ -630,7 +630,7 @@ def study_for_sign_up(connection: LaneConnection, slug: str) -> StudyRow | None:
 
 
 def _study_row(row: Any) -> StudyRow:
-    # ``_STUDY``'s columns, in its order.
+    # ``_STUDY``'s columns, in its order (also the first ten of ``_LOCKED_SIGN_UP_FACTS``).
     return StudyRow(
         id=int(row[0]), slug=str(row[1]), title=str(row[2]), description=str(row[3]),
         status=str(row[4]), consent_text=str(row[5]), instructions_text=str(row[6]),
@@ -652,15 +652,14 @@ class SignUpFacts:
     datasets: list[tuple[int, str, int]]
     # ``(dataset_id, stimulus_id, n_allocated)`` of every gait of the study.
     counts: list[tuple[int, int, int]]
-    # The study's status under the allocation lock.
-    study_status: str
 
 
 def study_and_sign_up_facts(
     connection: LaneConnection, slug: str, workers: list[tuple[str, str]], now: datetime
 ) -> tuple[StudyRow, SignUpFacts] | None:
     """Study ``slug`` and the four lookups of sign-ups to it by ``workers`` (``(platform,
-    worker_id)``) at ``now``, under the allocation lock; None if there is no such study.
+    worker_id)``) at ``now``, under the allocation lock (so the study's status is the one that
+    decides); None if there is no such study.
 
     PostgreSQL: locks the study's row (held until the unit of work ends), then reads the study
     and the four lookups, in one round trip (``_CREATE_SIGN_UP_FACTS``). SQLite: the unit of
@@ -675,13 +674,11 @@ def study_and_sign_up_facts(
         }).fetchone()
         if row is None:
             return None
-        study = _study_row(row)
-        return study, SignUpFacts(
+        return _study_row(row), SignUpFacts(
             existing_workers=frozenset((str(p), str(w)) for p, w in _json(row[10]) or []),
             has_stale_sessions=bool(row[11]),
             datasets=[(int(d), str(name), int(k)) for d, name, k in _json(row[12]) or []],
             counts=[(int(d), int(m), int(n)) for d, m, n in _json(row[13]) or []],
-            study_status=study.status,
         )
     found = study_for_sign_up(connection, slug)
     if found is None:
@@ -703,7 +700,6 @@ def study_and_sign_up_facts(
         datasets=[(int(d), str(name), int(k)) for d, name, k in datasets.fetchall()],
         # Integer columns come back as ints from sqlite3: the rows as they are.
         counts=counts.fetchall(),
-        study_status=found.status,
     )
 
 
