@@ -22,8 +22,9 @@ describes it:
   ``GET /sync/<id>`` (the task data's fetch), the six page preloads, ``PUT /sync/<id>`` and
   ``POST /inexp`` as the task starts, ``PUT /sync/<id>`` with 12 trials of 4 Likert answers and
   the questionnaire, ``GET /compute_bonus`` and ``GET /complete``. Closed loop, no think time,
-  one keep-alive connection per simulated participant slot, the same HTTP client as Demeanor's
-  crowd (``service.simulation.http_client``), so both servers are driven at the same client cost.
+  a keep-alive connection of its own for each participant (as Demeanor's crowd), the same HTTP
+  client as Demeanor's crowd (``service.simulation.http_client``), so both servers are driven
+  at the same client cost.
 * **Counted:** participants per second, p50/p99 per request kind (``allocation`` is ``/exp``),
   failures by status, the server's CPU (its process group, from ``/proc``) per participant, and
   afterwards, in psiTurk's own table, the participants whose status is COMPLETED with all 12
@@ -318,10 +319,14 @@ class _Run:
         self.completed += 1
 
     async def worker(self) -> None:
-        async with HttpClient(timeout_s=60.0) as client:
-            while self.next_index < self.participants and time.perf_counter() < self.deadline:
-                index = self.next_index
-                self.next_index += 1
+        while self.next_index < self.participants and time.perf_counter() < self.deadline:
+            index = self.next_index
+            self.next_index += 1
+            # A connection per participant, as Demeanor's crowd opens (a browser of its own):
+            # gunicorn's workers share one listening socket, and a connection is served for
+            # its whole life by the worker that accepted it. Kept for every participant of a
+            # slot, all 8 of a run's connections once landed in one of the 5 workers.
+            async with HttpClient(timeout_s=60.0) as client:
                 try:
                     await self.participant(client, index)
                 except (_Failed, TransportError):

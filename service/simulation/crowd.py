@@ -7,7 +7,8 @@ bundle (``/api/v1/sessions/{token}/stimuli.json``), for every trial watches its 
 ``POST``s
 ``/api/v1/sessions/{token}/complete``. How it answers is ``service.simulation.answer_model``.
 At most ``concurrency`` participants are in flight at once (a closed loop, no think time), each
-worker over one keep-alive connection per server: ``service.simulation.http_client`` for http://
+over a keep-alive connection of its own, as each browser opens its own (``_participant_client``):
+``service.simulation.http_client`` for http://
 (the crowd shares the cores with the servers it measures, and httpx spends ~1 ms of CPU a
 request against its tens of microseconds), ``httpx.AsyncClient`` for https://. Only loopback
 servers are accepted: this is a test and benchmark tool, never a way to send traffic elsewhere.
@@ -386,7 +387,7 @@ class _Crowd:
         deadline = None if config.max_seconds is None else started + config.max_seconds
         self.deadline = deadline
 
-        async def worker(client: _Client) -> None:
+        async def worker() -> None:
             while True:
                 if deadline is not None and time.perf_counter() > deadline:
                     self.report.stopped_early = not queue.empty()
@@ -396,18 +397,15 @@ class _Crowd:
                 except asyncio.QueueEmpty:
                     return
                 try:
-                    await self.participant(client, index)
+                    async with _participant_client(config) as client:
+                        await self.participant(client, index)
                 except _UnexpectedStatus as exc:
                     self.report.failures[exc.key] += 1
                 except (KeyError, TypeError, ValueError, orjson.JSONDecodeError) as exc:
                     self.report.failures[f"malformed:{type(exc).__name__}"] += 1
 
-        async def client_worker() -> None:
-            async with _worker_client(config) as client:
-                await worker(client)
-
         await asyncio.gather(
-            *(client_worker() for _ in range(min(config.concurrency, config.participants)))
+            *(worker() for _ in range(min(config.concurrency, config.participants)))
         )
         self.report.seconds = time.perf_counter() - started
         self.report.clips = dict(self.clip_facts)
@@ -416,12 +414,19 @@ class _Crowd:
         return self.report
 
 
-def _worker_client(config: CrowdConfig) -> _Client:
-    """One client per worker, with one keep-alive HTTP/1.1 connection per server.
+def _participant_client(config: CrowdConfig) -> _Client:
+    """One client per participant (a participant talks to one server): its keep-alive HTTP/1.1
+    connection opens with the participant's first request and closes when it is done, as a
+    browser of its own would.
 
-    A worker runs one participant at a time. For httpx, a pool per worker rather than one
-    shared: httpcore's pool scans every connection on every request (one shared pool of
-    2 x concurrency cost more CPU than the requests).
+    A connection kept for all of a worker's participants instead stays, for the whole run, in
+    whichever server process accepted it. A server whose processes share one listening socket
+    (gunicorn's, psiTurk's) then serves the crowd from the processes that happened to accept
+    at the start: psiTurk's 8 connections all landed in one of its 5 workers, which ran at
+    14.2 participants/s while the 4 others idled, against 25.0/s with a connection per
+    participant (BENCHMARKS.md). For httpx, a pool per participant rather than one shared:
+    httpcore's pool scans every connection on every request (one shared pool of 2 x
+    concurrency cost more CPU than the requests).
     """
     if all(url.startswith("http://") for url in config.urls):
         return HttpClient(timeout_s=config.timeout_s)
