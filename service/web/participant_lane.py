@@ -30,12 +30,16 @@ never blocked by the loop it needs. The writing units of work of one turn of the
 share one transaction, each in a savepoint of its own, committed at the start of the next turn
 (group commit, ``_SqliteBatch``): with ``synchronous=FULL`` (``service.db.engine``) every commit
 waits for the disk, and one wait then serves every answer, sign-up and completion that arrived
-together. Their responses are sent only after that commit; a unit that fails rolls back its
-savepoint alone and is handed on, and a failed commit hands on every unit of the batch, having
-written nothing. On PostgreSQL each unit of work runs on the event loop on one of the lane's
-asyncpg connections (``service.db.awaiting``): every round trip, every wait for a row lock and
-the commit's wait for the WAL suspend that unit alone, and the loop serves the process' other
-requests meanwhile, whether the database is on this machine or another. A study's sign-ups
+together. The commit runs in a thread of its own (sqlite3 lets go of the GIL while it waits),
+so the loop goes on reading, checking and answering requests meanwhile; the writing units that
+arrive during the commit wait for it and form the next batch (on the loop, the commit's wait
+took a third of its time at 8 concurrent participants). Their responses are sent only after
+that commit; a unit that fails rolls back its savepoint alone and is handed on, and a failed
+commit hands on every unit of the batch, having written nothing. On PostgreSQL each unit of
+work runs on the event loop on one of the lane's asyncpg connections (``service.db.awaiting``):
+every round trip, every wait for a row lock and the commit's wait for the WAL suspend that unit
+alone, and the loop serves the process' other requests meanwhile, whether the database is on
+this machine or another. A study's sign-ups
 there are allocated in groups under one lock (``LaneDatabase.sign_up``), and the answers, the
 bundles' reads and the completions of different sessions that arrive together share one
 statement each (``store_answer``, ``session_stimuli``, ``complete``).
@@ -48,6 +52,7 @@ import logging
 import re
 import sqlite3
 from collections.abc import Awaitable, Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar, overload
 
@@ -139,9 +144,9 @@ class _GroupKind(Generic[R, V]):
 @dataclass(eq=False)
 class _SqliteBatch:
     """The lane's open SQLite transaction: the writing units of work of one turn of the event
-    loop, each in a savepoint, committed together at the start of the next turn. ``committed``
-    tells their requests whether the commit succeeded; ``broken`` marks a transaction that a
-    failure left unusable (it is rolled back instead)."""
+    loop, each in a savepoint, committed together (in the commit thread) from the start of the
+    next turn. ``committed`` tells their requests whether the commit succeeded; ``broken`` marks
+    a transaction that a failure left unusable (it is rolled back instead)."""
 
     connection: Connection
     committed: asyncio.Future[bool]
@@ -179,7 +184,11 @@ class LaneDatabase:
         self._slots: asyncio.Semaphore | None = None
         self._slots_loop: asyncio.AbstractEventLoop | None = None
         self._closing: set[asyncio.Task[None]] = set()
+        # SQLite: the batch open for units of work, and the one being committed (in
+        # ``_committer``, one thread: a connection commits one batch at a time).
         self._batch: _SqliteBatch | None = None
+        self._committing: _SqliteBatch | None = None
+        self._committer: ThreadPoolExecutor | None = None
         # PostgreSQL: per group key (a study's sign-ups, the answers, the bundles' reads, the
         # completions), the requests waiting for its next group (``_grouped``).
         self._group_queues: dict[tuple[str, str], _GroupQueue[Any, Any]] = {}
@@ -423,8 +432,13 @@ class LaneDatabase:
         task.add_done_callback(self._closing.discard)
 
     async def _in_batch(self, work: Callable[[Connection], Any]) -> Any:
-        """SQLite: ``work`` in a savepoint of the open batch (opened here if none is), its
-        result once the batch has been committed; None to hand the request on."""
+        """SQLite: ``work`` in a savepoint of the open batch (opened here if none is, once the
+        batch being committed is done), its result once its batch has been committed; None to
+        hand the request on."""
+        while self._batch is None and self._committing is not None:
+            # The write lock is this lane's own until that commit returns: wait for it, then
+            # join the next batch (the first unit to wake opens it, the others of its turn join).
+            await asyncio.shield(self._committing.committed)
         batch = self._batch or self._open_batch()
         if batch is None:
             return None
@@ -495,17 +509,32 @@ class LaneDatabase:
         return outcome
 
     def _commit_batch(self, batch: _SqliteBatch) -> None:
-        assert self._write_lock is not None
+        """Start ``batch``'s commit in the commit thread; ``_committed`` ends it on the loop."""
         self._batch = None
+        if batch.broken:
+            self._committed(batch, False)
+            return
+        if self._committer is None:
+            self._committer = ThreadPoolExecutor(1, thread_name_prefix="demeanor-lane-commit")
         raw: Any = batch.connection.connection.dbapi_connection
-        committed = False
-        if not batch.broken:
-            try:
-                raw.commit()
-                committed = True
-            except Exception:  # e.g. the disk is full: every unit of the batch is handed on
+        self._committing = batch
+        commit = asyncio.get_running_loop().run_in_executor(self._committer, raw.commit)
+
+        def done(commit: asyncio.Future[None]) -> None:
+            failure = commit.exception()  # nothing cancels it: the future is this method's
+            if failure is not None:  # e.g. the disk is full: the units are handed on
                 _log.warning("participant lane: a batch's commit failed; its %d requests go "
-                             "to the reference path", batch.units, exc_info=True)
+                             "to the reference path", batch.units, exc_info=failure)
+            self._committed(batch, failure is None)
+
+        commit.add_done_callback(done)
+
+    def _committed(self, batch: _SqliteBatch, committed: bool) -> None:
+        """On the loop, once ``batch``'s commit has returned (or failed, or was not tried):
+        its connection and the write lock given back, its units told."""
+        assert self._write_lock is not None
+        self._committing = None
+        raw: Any = batch.connection.connection.dbapi_connection
         usable = committed
         if not committed:
             try:
@@ -548,10 +577,17 @@ class LaneDatabase:
             _log.debug("closing the lane's broken connection failed", exc_info=True)
 
     async def aclose(self) -> None:
-        """Commit a batch that is due, let the groups under way finish, close every idle
-        connection, and wait for those being closed after an error."""
-        if self._batch is not None:  # its commit was due at the loop's next turn: now
+        """Commit a batch that is due, let the commits and the groups under way finish, close
+        every idle connection, and wait for those being closed after an error."""
+        if self._batch is not None and self._committing is None:  # due at the next turn: now
             self._commit_batch(self._batch)
+        while self._committing is not None or self._batch is not None:
+            pending = self._committing or self._batch
+            assert pending is not None
+            await asyncio.shield(pending.committed)
+        if self._committer is not None:
+            self._committer.shutdown()
+            self._committer = None
         # PostgreSQL: the groups under way finish first (they hold connections).
         loop = asyncio.get_running_loop()
         draining = [task for queue in self._group_queues.values() if queue.loop is loop

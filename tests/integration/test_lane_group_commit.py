@@ -4,14 +4,18 @@ The writing units of work of one turn of the event loop share one transaction, e
 savepoint, and one commit (one sync to disk with ``synchronous=FULL``). These tests run the
 lane's real ``LaneDatabase.run`` concurrently on a real migrated SQLite file and read back what
 was stored: a batch commits together, a failing unit is rolled back alone, a failed commit keeps
-nothing and hands every unit on, and the process' write lock is never waited for on the loop.
+nothing and hands every unit on, the process' write lock is never waited for on the loop, and
+the loop goes on while a batch commits in the commit thread, the writes that arrive meanwhile
+waiting for it and sharing the next batch.
 (PostgreSQL's lane commits each unit in its own transaction: tests/test_participant_lane.py.)
 """
 
 from __future__ import annotations
 
 import asyncio
+import threading
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -170,3 +174,41 @@ def test_a_write_while_the_lock_is_taken_is_handed_on_not_waited_for(
         lock.release()
     assert _stored(client, participant) == {}
     assert _together(database, [_store(participant, first, 2)]) == [2]
+
+
+def test_the_loop_goes_on_while_a_batch_commits_and_later_writes_wait_for_it(
+    client: TestClient, participant: dict[str, Any], database: LaneDatabase
+) -> None:
+    # The commit runs in the lane's commit thread. Here that thread is kept busy until the
+    # test lets it go, so the first batch's commit is still to come while the loop runs on.
+    first, *later = participant["trials"][:4]
+    gate = threading.Event()
+    database._committer = ThreadPoolExecutor(1)
+    database._committer.submit(gate.wait, 30)
+
+    def count_answers(connection: Any) -> int:
+        return int(connection.exec_driver_sql("SELECT count(*) FROM answer").scalar())
+
+    async def scenario() -> tuple[list[Any], list[Any], int | None, bool]:
+        committing = asyncio.ensure_future(database.run(_store(participant, first, 1),
+                                                        write=True))
+        while database._committing is None:  # the batch's commit has started
+            await asyncio.sleep(0)
+        # A read on the loop is answered at once, and sees none of the batch yet.
+        seen = await database.run(count_answers, write=False)
+        waiting = [asyncio.ensure_future(database.run(_store(participant, t, 10 + i),
+                                                      write=True))
+                   for i, t in enumerate(later)]
+        await asyncio.sleep(0.05)
+        still_waiting = not any(w.done() for w in waiting) and not committing.done()
+        gate.set()
+        return [await committing], list(await asyncio.gather(*waiting)), seen, still_waiting
+
+    first_result, later_results, seen, still_waiting = asyncio.run(scenario())
+    assert first_result == [1]
+    assert later_results == [10, 11, 12]  # waited for the commit, not handed on
+    assert seen == 0 and still_waiting
+    # The writes that arrived during the commit shared the next batch.
+    assert (database.batches_committed, database.units_committed) == (2, 4)
+    assert _stored(client, participant) == {
+        first["id"]: 1, **{t["id"]: 10 + i for i, t in enumerate(later)}}
