@@ -39,10 +39,10 @@ commit hands on every unit of the batch, having written nothing. On PostgreSQL e
 work runs on the event loop on one of the lane's asyncpg connections (``service.db.awaiting``):
 every round trip, every wait for a row lock and the commit's wait for the WAL suspend that unit
 alone, and the loop serves the process' other requests meanwhile, whether the database is on
-this machine or another. A study's sign-ups
-there are allocated in groups under one lock (``LaneDatabase.sign_up``), and the answers, the
-bundles' reads and the completions of different sessions that arrive together share one
-statement each (``store_answer``, ``session_stimuli``, ``complete``).
+this machine or another. A study's sign-ups there are allocated in groups under one lock
+(``LaneDatabase.sign_up``), and the answers, the bundles' reads and the completions of
+different sessions that arrive together share one statement each (``store_answer``,
+``session_stimuli``, ``complete``).
 """
 
 from __future__ import annotations
@@ -510,6 +510,8 @@ class LaneDatabase:
 
     def _commit_batch(self, batch: _SqliteBatch) -> None:
         """Start ``batch``'s commit in the commit thread; ``_committed`` ends it on the loop."""
+        if self._batch is not batch:  # started already (``aclose`` does not wait for its turn)
+            return
         self._batch = None
         if batch.broken:
             self._committed(batch, False)

@@ -212,3 +212,29 @@ def test_the_loop_goes_on_while_a_batch_commits_and_later_writes_wait_for_it(
     assert (database.batches_committed, database.units_committed) == (2, 4)
     assert _stored(client, participant) == {
         first["id"]: 1, **{t["id"]: 10 + i for i, t in enumerate(later)}}
+
+
+def test_closing_commits_a_batch_that_is_due_and_its_turn_then_finds_it_done(
+    client: TestClient, participant: dict[str, Any], database: LaneDatabase
+) -> None:
+    first = participant["trials"][0]
+
+    errors: list[dict[str, Any]] = []  # what the loop's callbacks raised
+
+    async def scenario() -> Any:
+        asyncio.get_running_loop().set_exception_handler(lambda _, context: errors.append(context))
+        unit = asyncio.ensure_future(database.run(_store(participant, first, 9), write=True))
+        await asyncio.sleep(0)  # the unit has run; its batch's commit is due at the next turn
+        assert database._batch is not None
+        await database.aclose()  # commits it now, and waits for the commit
+        result = await unit
+        await asyncio.sleep(0.05)  # the commit's own turn comes, and finds it done
+        return result
+
+    assert asyncio.run(scenario()) == 9
+    assert errors == []
+    assert (database.batches_committed, database.units_committed) == (1, 1)
+    assert _stored(client, participant) == {first["id"]: 9}
+    lock = sqlite_write_lock(client.app.state.engine)  # type: ignore[attr-defined]
+    assert lock.acquire(blocking=False)  # released once, and free
+    lock.release()
