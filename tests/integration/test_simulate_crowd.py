@@ -10,6 +10,8 @@ import asyncio
 import csv
 import io
 import json
+import re
+import time
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,6 +32,8 @@ from service.simulation.local_server import LocalServer
 
 # Starting a real server and seeding the 179-gait demo study takes several seconds.
 pytestmark = pytest.mark.slow
+# uvicorn's access line: '127.0.0.1:PORT - "METHOD PATH HTTP/1.1" STATUS'.
+_ACCESS_LINE = re.compile(r'127\.0\.0\.1:(\d+) - "[A-Z]+ (\S+) HTTP/1\.1"')
 
 
 @pytest.fixture(scope="module")
@@ -159,6 +163,30 @@ def test_a_crowd_told_the_clips_downloads_its_bundles_but_does_not_decode_them(
     decoded = set(report.dominance) - set(told)
     assert all(abs(report.dominance[url]) < 3.0 for url in decoded)
     assert set(report.clips) == set(report.dominance)
+
+
+def test_each_participant_has_a_connection_of_its_own(server: LocalServer) -> None:
+    """As each participant's browser would: one connection from sign-up to completion, and no
+    two participants on one (a connection kept for a worker's participants stays with the
+    server process that accepted it: BENCHMARKS.md). Read from the server's access log, whose
+    lines name the client's address and port."""
+    logged = server.log_path.stat().st_size
+    config = CrowdConfig(urls=(server.url,), study="demo", participants=3, concurrency=1,
+                         seed=5)
+    report = asyncio.run(run_crowd(config))
+    assert report.failures == {} and report.sessions_completed == 3
+    time.sleep(0.2)  # the access log's last lines
+    with server.log_path.open("rb") as log:
+        log.seek(logged)
+        lines = log.read().decode("utf-8", errors="replace").splitlines()
+    requests = [match.groups() for match in map(_ACCESS_LINE.search, lines) if match]
+    ports = [port for port, _ in requests]
+    sign_ups = [port for port, path in requests if path == "/api/v1/studies/demo/sessions"]
+    completions = [port for port, path in requests if path.endswith("/complete")]
+    assert len(sign_ups) == len(set(sign_ups)) == 3  # three connections, one per participant
+    assert completions == sign_ups  # each participant completed on the connection it began on
+    assert len(requests) == report.answers_sent + 3 * 3  # sign-up, bundle, completion each
+    assert ports == sorted(ports, key=sign_ups.index)  # one after the other, each its own
 
 
 def test_a_time_bound_stops_the_crowd(server: LocalServer) -> None:
