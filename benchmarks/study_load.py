@@ -345,9 +345,10 @@ def median_rows(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "answer_p99_ms": round(
                 statistics.median(r["latency_ms"]["answer"]["p99"] for r in rows), 1
             ),
-            "server_cpu_ms_per_participant": statistics.median(
+            # Rounded: the median of an even count is a mean, printed as 5.949999999999999.
+            "server_cpu_ms_per_participant": round(statistics.median(
                 r["server_cpu_ms_per_participant"] for r in rows
-            ),
+            ), 2),
         })
     return medians
 
