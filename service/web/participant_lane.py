@@ -522,8 +522,8 @@ class LaneDatabase:
         self._committing = batch
         commit = asyncio.get_running_loop().run_in_executor(self._committer, raw.commit)
 
-        def done(commit: asyncio.Future[None]) -> None:
-            failure = commit.exception()  # nothing cancels it: the future is this method's
+        def done(finished: asyncio.Future[None]) -> None:
+            failure = finished.exception()  # nothing cancels it: the future is this method's
             if failure is not None:  # e.g. the disk is full: the units are handed on
                 _log.warning("participant lane: a batch's commit failed; its %d requests go "
                              "to the reference path", batch.units, exc_info=failure)
